@@ -1,0 +1,402 @@
+"""The SUMO highway ParallelEnv; its documentation is ``envs/highway_v0.py``'s docstring."""
+
+from __future__ import annotations
+
+import bisect
+import functools
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from . import observation as ob
+from . import render as rd
+from . import sumo_backend
+from .config import OBJECTIVES, HighwayConfig
+from .scenario import EXIT_EDGES, ROAD, build_network, build_routes
+
+# TraCI variable ids (traci.constants): speed, road id, lane index, lane position.
+VAR_SPEED, VAR_ROAD_ID, VAR_LANE_INDEX, VAR_LANEPOSITION = 0x40, 0x50, 0x52, 0x56
+SUBSCRIBED = (VAR_SPEED, VAR_ROAD_ID, VAR_LANE_INDEX, VAR_LANEPOSITION)
+KEEP_HOLD = 4  # action index of "keep speed, hold lane"
+EXITS = ("success", "wrong_lane", "collision", "stalled")
+# speedMode 32: every check off (Eq. 5 speed is applied exactly); 31: SUMO's safe defaults.
+# laneChangeMode 0: no lane change of SUMO's own, TraCI requests executed without regard for
+# others (collisions possible); 512: requests respect the other drivers' safe gaps.
+UNSAFE_MODES = (32, 0)
+SAFE_MODES = (31, 512)
+SUMO_DEFAULT_MODES = (31, 1621)
+ROUTE_ZONE_S = 1.5  # seconds at the speed limit before the road's end where routes follow lanes
+ONLY_KEEP_HOLD = np.eye(9, dtype=bool)[KEEP_HOLD]
+
+
+def _sumo_errors() -> tuple[type[BaseException], ...]:
+    import libsumo
+    import traci
+
+    return (libsumo.TraCIException, traci.exceptions.TraCIException,
+            traci.exceptions.FatalTraCIError)
+
+
+class HighwayEnv(ParallelEnv):
+    metadata = {"render_modes": ["human", "rgb_array"], "name": "highway_v0",
+                "is_parallelizable": True, "render_fps": 10}
+
+    def __init__(self, config: HighwayConfig | None = None, **kwargs: Any) -> None:
+        cfg = config.replace(**kwargs) if config is not None else HighwayConfig(**kwargs)
+        self.config = cfg
+        self.render_mode = cfg.render_mode
+        self.possible_agents = [f"cav_{k}" for k in range(cfg.n_slots)]
+        self.agent_name_mapping = {a: k for k, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self.obs_dim = ob.N_OWN + cfg.max_neighbours * ob.N_NBR_COLS
+        self.state_dim = cfg.n_slots * (1 + ob.N_OWN) + cfg.n_lanes + 1
+        self._obs_space = spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
+        self._act_space = spaces.Discrete(9)
+        self.state_space = spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32)
+        self._in_target = np.array(  # (goal, lane) -> is a target lane of that goal
+            [[lane in cfg.target_lanes[o] for lane in range(cfg.n_lanes)] for o in OBJECTIVES])
+        self._obs_params = ob.ObsParams(
+            cfg.road_length, cfg.n_lanes, cfg.speed_limit, cfg.obs_range, cfg.d_max,
+            cfg.cav_length, cfg.max_neighbours,
+            cfg.lane_change_min_gap if cfg.mask_unsafe_lane_changes else None)
+        self._exit_of_lane = [self._exit_for(lane) for lane in range(cfg.n_lanes)]
+        self._sumo: Any = None
+        self._restart_warned = False
+        self.stats: dict[str, int] = {}
+        self.step_record: dict[str, Any] = {}
+
+    # --- PettingZoo API --------------------------------------------------------------------
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as required
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self._act_space
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None or self._sumo is None:
+            if seed is None:
+                seed = self.config.sumo_seed
+            if seed is None:
+                seed = int(np.random.default_rng().integers(2**31 - 1))
+            self._start(int(seed))
+        self.episode_step = 0
+        live = self._live_slots()
+        self._used = set(live)
+        self.agents = [self.possible_agents[k] for k in live]
+        obs, masks = self._observe(live)
+        self.step_record = self._make_record([], np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                             ([], [], []), {}, 0)
+        names = self.agents
+        return ({a: obs[i] for i, a in enumerate(names)},
+                {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live))})
+
+    def step(self, actions: dict[str, Any]):
+        if self._sumo is None:
+            raise RuntimeError("step() called before reset(): call reset() first")
+        acting = self._live_slots()
+        acts = self._validated_actions(actions, acting)
+        prev = ([self._x[k] for k in acting], [self._lane[k] for k in acting],
+                [self._v[k] for k in acting])
+        restarted = False
+        try:
+            lane_cmd = self._apply_actions(acting, acts)
+            self._sumo.simulationStep()
+            exits, collided = self._collect()
+        except _sumo_errors() as err:
+            self._recover(err)
+            lane_cmd = np.zeros(len(acting), dtype=np.int64)
+            exits, collided, restarted = {k: "" for k in acting}, 0, True
+        self.episode_step += 1
+        truncate_all = self.episode_step >= self.config.episode_steps
+        live = self._live_slots()
+        obs, masks = self._observe(live)
+        row_of = {k: i for i, k in enumerate(live)}
+        observations, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for k in acting:
+            agent, i = self.possible_agents[k], row_of.get(k)
+            outcome = exits.get(k)
+            observations[agent] = obs[i] if i is not None else self._last_obs[k]
+            rewards[agent] = 0.0
+            terms[agent] = bool(outcome)  # a restart ends slots by truncation, outcome ""
+            truncs[agent] = truncate_all or outcome == ""
+            infos[agent] = self._slot_info(k, masks[i] if i is not None else ONLY_KEEP_HOLD)
+            if outcome:
+                infos[agent]["exit"] = outcome
+        if not truncate_all:
+            for k in live:
+                if k not in exits and k not in acting:  # a CAV that entered during this step
+                    agent, i = self.possible_agents[k], row_of[k]
+                    observations[agent] = obs[i]
+                    infos[agent] = self._slot_info(k, masks[i])
+        self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided)
+        self.agents = [] if truncate_all else [
+            self.possible_agents[k] for k in live if k not in exits
+        ]
+        return observations, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        cfg = self.config
+        per_slot = np.zeros((cfg.n_slots, 1 + ob.N_OWN), dtype=np.float32)
+        live = self._live_slots()
+        per_slot[live, 0] = 1.0
+        per_slot[live, 1:] = self._last_obs[live, : ob.N_OWN]
+        road = self._road
+        lane_counts = np.bincount(road["lane"], minlength=cfg.n_lanes)[: cfg.n_lanes]
+        mean_v = sum(road["v"]) / len(road["v"]) / cfg.speed_limit if road["v"] else 0.0
+        traffic = np.concatenate([lane_counts / 10.0, [mean_v]])
+        return np.concatenate([per_slot.ravel(), traffic]).astype(np.float32)
+
+    def action_masks(self) -> dict[str, np.ndarray]:
+        """Current masks of the live agents (also given in ``infos[agent]["action_mask"]``)."""
+        live = self._live_slots()
+        _, masks = self._observe(live)
+        return {self.possible_agents[k]: masks[i] for i, k in enumerate(live)}
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        r = self._road
+        return rd.draw(self.config.road_length, self.config.n_lanes, self.config.target_lanes,
+                       r["x"], r["lane"], r["cav"], r["goal"], self.config.cav_length)
+
+    def close(self) -> None:
+        if self._sumo is not None:
+            sumo_backend.close(self._sumo)
+            self._sumo = None
+
+    def __getstate__(self) -> dict:
+        # SuperSuit cloudpickles the env: never ship a live simulation handle.
+        state = self.__dict__.copy()
+        state["_sumo"] = None
+        return state
+
+    # --- simulation lifecycle --------------------------------------------------------------
+    def _start(self, seed: int, used: set[int] | None = None) -> None:
+        """(Re)start SUMO with ``seed``, warm up, and claim the CAVs on the road into slots
+        other than ``used`` (the slots already used in the running episode)."""
+        self.close()
+        cfg = self.config
+        self._seed = seed
+        self._sumo = sumo_backend.start(cfg, self, build_network(cfg), build_routes(cfg), seed)
+        k = cfg.n_slots
+        self._slot_vid: list[str | None] = [None] * k
+        self._vid_slot: dict[str, int] = {}
+        self._last_vid: dict[int, str] = {}
+        self._vinfo: dict[str, tuple[bool, int]] = {}  # id -> (is CAV, goal); ids restart with SUMO
+        # Per-slot scalars as lists: indexing numpy arrays one element at a time is slower.
+        self._live: list[int] = []  # slots holding a vehicle, ascending
+        self._x, self._v, self._gap = [0.0] * k, [0.0] * k, [cfg.d_max] * k
+        self._lane, self._goal, self._route_lane = [0] * k, [0] * k, [-1] * k
+        self._standing = [0.0] * k
+        self._last_obs = np.zeros((k, self.obs_dim), dtype=np.float32)
+        self._used: set[int] = set(used or ())
+        for name in ("inserted", "cav_inserted", "cav_uncontrolled", "arrived", "collided",
+                     "stalled", "cav_released", "sumo_restarts", "lost_in_restart",
+                     *(f"cav_{e}" for e in EXITS)):
+            self.stats.setdefault(name, 0)
+        self._road = self._read_road({})
+        for _ in range(cfg.warmup_steps):
+            self._sumo.simulationStep()
+            self._register_departures(claim=False)
+        self._collect(claim_all=True)
+
+    def _recover(self, err: BaseException) -> None:
+        if not self._restart_warned:
+            warnings.warn(f"SUMO failed mid-run ({err!r}); restarting it and carrying on",
+                          RuntimeWarning, stacklevel=3)
+            self._restart_warned = True
+        self.stats["sumo_restarts"] += 1
+        self.stats["lost_in_restart"] += len(self._vinfo)
+        self._start(self._seed + self.stats["sumo_restarts"], used=self._used)
+
+    # --- per-step bookkeeping ----------------------------------------------------------
+    def _validated_actions(self, actions: dict[str, Any], acting: np.ndarray) -> np.ndarray:
+        acts = np.full(len(acting), KEEP_HOLD, dtype=np.int64)
+        index = {k: i for i, k in enumerate(acting)}
+        for agent, a in actions.items():
+            if agent not in self.agent_name_mapping:
+                raise ValueError(f"unknown agent {agent!r}: allowed are {self.possible_agents}")
+            a_int = int(a)
+            if a_int != a or not 0 <= a_int < 9:
+                raise ValueError(f"action {a!r} for {agent} is outside Discrete(9): allowed is 0..8")
+            i = index.get(self.agent_name_mapping[agent])
+            if i is not None:  # actions for empty slots are ignored
+                acts[i] = a_int
+        return acts
+
+    def _apply_actions(self, acting: list[int], acts: np.ndarray) -> np.ndarray:
+        """Eq. 5 speed and Eq. 7 lane commands; returns the lane change done (-1, 0, +1)."""
+        cfg, veh = self.config, self._sumo.vehicle
+        dv, vmax, top = cfg.acc_step * cfg.step_length, cfg.speed_limit, cfg.n_lanes - 1
+        lane_cmd = []
+        for k, a in zip(acting, acts.tolist()):
+            vid, lane = self._slot_vid[k], self._lane[k]
+            veh.setSpeed(vid, min(max(self._v[k] + (a % 3 - 1) * dv, 0.0), vmax))
+            target = lane + a // 3 - 1
+            if target == lane or target < 0 or target > top:  # Eq. 7: impossible -> hold
+                lane_cmd.append(0)
+            else:
+                veh.changeLane(vid, target, cfg.step_length)
+                lane_cmd.append(target - lane)
+        return np.array(lane_cmd, dtype=np.int64)
+
+    def _register_departures(self, claim: bool) -> None:
+        veh = self._sumo.vehicle
+        for vid in self._sumo.simulation.getDepartedIDList():
+            veh.subscribe(vid, SUBSCRIBED)
+            vtype, objective = vid.split(".")[0].split("_")
+            is_cav = vtype == "cav"
+            self._vinfo[vid] = (is_cav, OBJECTIVES.index(objective))
+            self.stats["inserted"] += 1
+            if is_cav:
+                self.stats["cav_inserted"] += 1
+                if claim:
+                    self._claim(vid)
+
+    def _claim(self, vid: str) -> None:
+        free = [k for k in range(self.config.n_slots)
+                if self._slot_vid[k] is None and k not in self._used]
+        if not free:
+            self.stats["cav_uncontrolled"] += 1
+            return
+        k = free[0]
+        self._slot_vid[k], self._vid_slot[vid] = vid, k
+        bisect.insort(self._live, k)
+        self._used.add(k)
+        self._goal[k] = self._vinfo[vid][1]
+        self._standing[k] = 0.0
+        speed_mode, lc_mode = SAFE_MODES if self.config.sumo_safety else UNSAFE_MODES
+        self._sumo.vehicle.setSpeedMode(vid, speed_mode)
+        self._sumo.vehicle.setLaneChangeMode(vid, lc_mode)
+        self._route_lane[k] = -1  # its SUMO route is its objective's: set it by lane near the end
+
+    def _release(self, k: int) -> None:
+        vid = self._slot_vid[k]
+        self._last_vid[k] = vid
+        self._slot_vid[k] = None
+        self._vid_slot.pop(vid, None)
+        self._live.remove(k)
+
+    def _collect(self, claim_all: bool = False) -> tuple[dict[int, str], int]:
+        """Read the simulation after a step: departures, collisions, exits, stalls."""
+        sim, veh, cfg = self._sumo.simulation, self._sumo.vehicle, self.config
+        self._register_departures(claim=True)
+        colliding = set(sim.getCollidingVehiclesIDList())
+        for vid in colliding:
+            if self._vinfo.pop(vid, None) is not None:
+                self.stats["collided"] += 1
+        for vid in sim.getArrivedIDList():  # also lists vehicles removed for a collision
+            if self._vinfo.pop(vid, None) is not None:
+                self.stats["arrived"] += 1
+        results = veh.getAllSubscriptionResults()
+        self._road = self._read_road(results)
+        if claim_all:
+            for vid, (is_cav, _) in self._vinfo.items():
+                if is_cav and vid not in self._vid_slot and results.get(vid, {}).get(VAR_ROAD_ID) == ROAD:
+                    self._claim(vid)
+        exits: dict[int, str] = {}
+        route_zone = cfg.road_length - ROUTE_ZONE_S * cfg.speed_limit
+        for k in self._live_slots():
+            vid = self._slot_vid[k]
+            res = results.get(vid)
+            if vid in colliding:
+                exits[k] = "collision"
+            elif res is None or res[VAR_ROAD_ID] != ROAD:
+                exits[k] = "success" if self._in_target[self._goal[k], self._lane[k]] else "wrong_lane"
+                if res is not None:  # hand the vehicle back to SUMO for its exit edge
+                    veh.setSpeedMode(vid, SUMO_DEFAULT_MODES[0])
+                    veh.setLaneChangeMode(vid, SUMO_DEFAULT_MODES[1])
+                    veh.setSpeed(vid, -1)
+                    self.stats["cav_released"] += 1
+            else:
+                lane, x = res[VAR_LANE_INDEX], res[VAR_LANEPOSITION]
+                if lane != self._route_lane[k] and x > route_zone:
+                    # Route it to the exit its lane feeds, so it never sticks at the road's end.
+                    # Only near the end: CAVs make no strategic lane changes, so the route
+                    # matters nowhere else, and setRoute on every lane change costs 10 us.
+                    veh.setRoute(vid, [ROAD, self._exit_of_lane[lane]])
+                    self._route_lane[k] = lane
+                self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]
+                self._standing[k] = self._standing[k] + cfg.step_length if res[VAR_SPEED] < 0.1 else 0.0
+                if self._standing[k] > cfg.stall_time:
+                    veh.remove(vid)
+                    self._vinfo.pop(vid, None)
+                    self.stats["stalled"] += 1
+                    exits[k] = "stalled"
+        for k, outcome in exits.items():
+            self.stats[f"cav_{outcome}"] += 1
+            self._release(k)
+        return exits, len(colliding)
+
+    def _read_road(self, results: dict) -> dict[str, list]:
+        road: dict[str, list] = {"ids": [], "x": [], "lane": [], "v": [], "cav": [], "goal": []}
+        unknown = (False, 0)
+        for vid, r in results.items():
+            if r[VAR_ROAD_ID] != ROAD:
+                continue
+            is_cav, goal = self._vinfo.get(vid, unknown)
+            road["ids"].append(vid)
+            road["x"].append(r[VAR_LANEPOSITION])
+            road["lane"].append(r[VAR_LANE_INDEX])
+            road["v"].append(r[VAR_SPEED])
+            road["cav"].append(is_cav)
+            road["goal"].append(goal)
+        return road
+
+    def _observe(self, live: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Observations (M, obs_dim) and action masks (M, 9) of the CAVs in slots ``live``."""
+        road = self._road
+        position = {vid: i for i, vid in enumerate(road["ids"])}
+        egos = [position[self._slot_vid[k]] for k in live]
+        obs, masks, fronts = ob.observe(egos, [self._goal[k] for k in live], road["x"],
+                                        road["lane"], road["v"], road["cav"], road["goal"],
+                                        self._obs_params)
+        if live:
+            self._last_obs[live] = obs
+            for k, front in zip(live, fronts):
+                self._gap[k] = front
+        return obs, masks
+
+    def _slot_info(self, k: int, mask: np.ndarray) -> dict[str, Any]:
+        return {"action_mask": mask, "vehicle": self._slot_vid[k] or self._last_vid.get(k)}
+
+    def _empty_record(self) -> dict[str, Any]:
+        return self._make_record(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+                                 np.zeros(0, dtype=np.int64), (np.zeros(0),) * 3, {}, 0)
+
+    def _make_record(self, acting, acts, lane_cmd, prev, exits, n_collided) -> dict[str, Any]:
+        """The documented record of the last step (see the module docstring of highway_v0)."""
+        road = self._road
+        exit_codes = np.array([exits.get(k, "") for k in acting], dtype=object)
+        x_prev, v_prev, x, v, gap = np.array(
+            [prev[0], prev[2], [self._x[k] for k in acting], [self._v[k] for k in acting],
+             [self._gap[k] for k in acting]], dtype=np.float64).reshape(5, len(acting))
+        lane_prev, goal, lane = np.array(
+            [prev[1], [self._goal[k] for k in acting], [self._lane[k] for k in acting]],
+            dtype=np.int64).reshape(3, len(acting))
+        if exits:
+            gap[exit_codes != ""] = np.nan
+        return {
+            "episode_step": self.episode_step,
+            "slots": np.array(acting, dtype=np.int64), "goal": goal, "action": acts,
+            "x_prev": x_prev, "lane_prev": lane_prev, "v_prev": v_prev,
+            "x": x, "lane": lane, "v": v,
+            "lane_change_cmd": lane_cmd, "lane_change": lane - lane_prev,
+            "in_target": self._in_target[goal, lane], "gap": gap, "exit": exit_codes,
+            "n_collided": n_collided, "road_v": np.array(road["v"]),
+            "road_cav": np.array(road["cav"], dtype=bool), "n_road": len(road["v"]),
+        }
+
+    def _exit_for(self, lane: int) -> str:
+        for objective, lanes in self.config.target_lanes.items():
+            if lane in lanes:
+                return EXIT_EDGES[objective]
+        raise AssertionError(lane)
+
+    def _live_slots(self) -> list[int]:
+        return list(self._live)

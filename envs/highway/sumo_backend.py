@@ -1,0 +1,73 @@
+"""Starting and stopping SUMO through libsumo (in-process) or TraCI (socket, sumo-gui).
+
+Both backends return an object with the TraCI domain API (``.vehicle``, ``.simulation``,
+``.simulationStep()``, ``.close()``): the ``libsumo`` module itself, or a TraCI connection.
+libsumo allows one simulation per process; :func:`start` refuses a second live one with a
+clear error instead of silently hijacking it.
+"""
+
+from __future__ import annotations
+
+import uuid
+import weakref
+from pathlib import Path
+from typing import Any
+
+from .config import HighwayConfig
+from .scenario import sumo_binary
+
+_libsumo_owner: weakref.ref | None = None
+
+
+def sumo_command(cfg: HighwayConfig, net: Path, routes: Path, seed: int, gui: bool) -> list[str]:
+    """The SUMO command line: 0.1 s steps, real collisions, no teleports hiding jams."""
+    return [
+        sumo_binary("sumo-gui" if gui else "sumo"),
+        "-n", str(net), "-r", str(routes),
+        "--step-length", str(cfg.step_length),
+        "--seed", str(int(seed)),
+        "--collision.action", "remove",
+        "--collision.mingap-factor", "0",
+        "--collision.check-junctions", "true",
+        "--time-to-teleport", "-1",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+        "--random-depart-offset", "0",
+    ] + (["--start", "--quit-on-end"] if gui else [])
+
+
+def start(cfg: HighwayConfig, owner: object, net: Path, routes: Path, seed: int) -> Any:
+    """Start a simulation for ``owner`` and return its API handle."""
+    gui = cfg.render_mode == "human"
+    cmd = sumo_command(cfg, net, routes, seed, gui)
+    if cfg.backend == "traci" or gui:
+        import traci
+
+        label = f"highway-{uuid.uuid4().hex[:12]}"
+        traci.start(cmd, label=label)
+        return traci.getConnection(label)
+    import libsumo
+
+    global _libsumo_owner
+    current = _libsumo_owner() if _libsumo_owner is not None else None
+    if current is not None and current is not owner and getattr(current, "_sumo", None) is not None:
+        raise RuntimeError(
+            "libsumo allows one simulation per process and another highway env holds it: "
+            "close() that env first, run this one in a worker process, or use backend='traci'"
+        )
+    try:
+        libsumo.close()
+    except Exception:  # noqa: BLE001 - nothing was running
+        pass
+    libsumo.start(cmd)
+    _libsumo_owner = weakref.ref(owner)
+    return libsumo
+
+
+def close(handle: Any) -> None:
+    """Close a simulation; an already closed or crashed one is not an error."""
+    try:
+        handle.close()
+    except Exception:  # noqa: BLE001 - closing a dead simulation must not raise
+        pass

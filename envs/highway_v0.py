@@ -1,0 +1,111 @@
+"""highway_v0: CAVs among human drivers on a 4-lane, 250 m SUMO road with three exits.
+
+The scenario of Han et al., "A differentiated reward method for reinforcement learning based
+multi-vehicle cooperative decision-making algorithms" (Table 1), driven by real SUMO.
+
+Usage::
+
+    from envs import highway_v0
+    env = highway_v0.parallel_env(penetration=0.5)      # PettingZoo ParallelEnv
+    aec = highway_v0.env(penetration=0.5)               # AEC version
+
+Scenario
+    One direction of an 8-lane road: ``n_lanes`` = 4 lanes (SUMO index 0 = rightmost), 250 m,
+    25 m/s limit. At the end three exits: left (fed by the leftmost lane), straight (the middle
+    lanes), right (the rightmost lane). Poisson inflow ``flow_per_lane`` veh/h/lane, random
+    departure lane, objective left/straight/right with probability 1/3 each, a share
+    ``penetration`` of CAVs. Human drivers (HDVs) use SUMO's Krauss and LC2013 models and
+    head for their exit lanes. CAVs are driven only by their actions: speedMode 32 (no SUMO
+    speed check, so Eq. 5 is applied exactly) and laneChangeMode 0 (no lane change of SUMO's
+    own; commanded changes are executed regardless of others). ``sumo_safety=True`` sets
+    speedMode 31 and laneChangeMode 512 (SUMO keeps safe speeds and gaps) instead.
+    Collisions are real: SUMO removes both vehicles (``--collision.action remove``,
+    ``--collision.mingap-factor 0``, no teleports) and they are reported.
+
+Agents
+    ``possible_agents`` = ``cav_0`` ... ``cav_{K-1}`` (K = ``n_slots``, default 20), fixed
+    slots. A CAV entering the road takes the lowest free slot not yet used in the current
+    episode and keeps it while it is on the road, across episode boundaries too. ``agents``
+    holds the slots with a CAV on the road now. A CAV without a free slot is driven by SUMO
+    and counted in ``env.stats["cav_uncontrolled"]``. The step its vehicle leaves, a slot
+    returns ``terminated=True`` and ``infos[slot]["exit"]``:
+
+    - ``success``: left the 250 m road in one of its target lanes (Eq. 29);
+    - ``wrong_lane``: left the road in another lane (a CAV is routed to the exit of the lane it
+      is in, so it never sticks at the end of the road);
+    - ``collision``: involved in a collision;
+    - ``stalled``: stood still longer than ``stall_time`` (30 s) and was removed.
+
+    At the ``episode_steps``-th step (180 = 18 s) every live slot is truncated; the traffic
+    goes on. At low penetration ``agents`` is often empty for a while: that is not the end of
+    the episode (only the truncation is), and ``step({})`` is valid then. New agents appear in
+    the returned observations the step their vehicle enters.
+
+Episodes
+    ``reset()`` without a seed continues the running simulation (vehicles stay, slots keep
+    their vehicles). ``reset(seed=s)`` (re)starts SUMO with ``--seed s`` and simulates
+    ``warmup_steps`` (20 s) to fill the road. SUMO starts lazily in ``reset()``, so the env
+    pickles. A SUMO failure mid-run is caught: the env warns once, restarts SUMO, truncates the
+    live slots and goes on (``env.stats["sumo_restarts"]``).
+
+Observation space
+    ``Box(50,)`` float32 per agent: 10 own features (Eq. 1) then ``max_neighbours`` = 8 rows of
+    5 neighbour features (Eq. 2), nearest first; the order and scaling are documented in
+    :mod:`envs.highway.observation`. ``state()`` / ``state_space`` (Box(K*11 + n_lanes + 1)):
+    per slot [occupied, its 10 own features] (zeros when empty), then vehicles per lane / 10
+    and the mean speed / v_max of all vehicles on the road.
+
+Action space
+    ``Discrete(9)``: index a = 3 * lat + lon with lon = a % 3 in (decelerate, keep,
+    accelerate) and lat = a // 3 in (right, hold, left); 4 = keep speed, hold lane. Speed:
+    v' = clip(v + (lon - 1) * acc_step * dt, 0, v_max) (Eq. 5). A lane change off the road
+    becomes "hold" (Eq. 7). ``infos[slot]["action_mask"]`` (9 booleans) masks lane changes
+    off the road and, with ``mask_unsafe_lane_changes``, into a lane with a vehicle within
+    ``lane_change_min_gap`` (6 m) bumper to bumper; the gap mask is advice, not enforced.
+
+Rewards
+    The env returns 0 for every agent; reward wrappers (``sb3_diffrew.rewards``: GR, CR, DR)
+    compute the team reward from ``env.step_record``, the documented record of the last step:
+    per acting slot (arrays in ``slots`` order) ``goal``, ``action``, ``x_prev``/``x``,
+    ``lane_prev``/``lane``, ``v_prev``/``v``, ``lane_change_cmd`` (commanded, after Eq. 7),
+    ``lane_change`` (done), ``in_target``, ``gap`` (to the leader, d_max if none, NaN if it
+    left), ``exit`` ('' or the outcome); and ``n_collided`` (vehicles in collisions this step),
+    ``road_v`` / ``road_cav`` (speed and type of every vehicle on the road), ``n_road``.
+    Rewards and metrics never query SUMO.
+
+Arguments
+    Every field of :class:`envs.highway.config.HighwayConfig` is a keyword with the paper's
+    default; bad values raise ``ValueError`` naming the parameter and the allowed range.
+
+Rendering
+    ``render_mode="rgb_array"``: a top-down image drawn from vehicle states (headless);
+    ``render_mode="human"``: sumo-gui through TraCI.
+
+Version history
+    v0: first release (SUMO 1.28).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo.utils import parallel_to_aec, wrappers
+
+from .highway.config import HighwayConfig
+from .highway.highway import HighwayEnv
+
+__all__ = ["HighwayConfig", "HighwayEnv", "env", "parallel_env", "raw_env"]
+
+
+def parallel_env(**kwargs: Any) -> HighwayEnv:
+    """The highway scenario as a PettingZoo ParallelEnv; keywords are HighwayConfig fields."""
+    return HighwayEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any):
+    return parallel_to_aec(parallel_env(**kwargs))
+
+
+def env(**kwargs: Any):
+    """AEC version of :func:`parallel_env`."""
+    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
