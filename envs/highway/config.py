@@ -39,7 +39,7 @@ class HighwayConfig:
     """Decisions per episode (18 s); every live slot is truncated at the last one."""
     warmup_steps: int = 200
     """Steps simulated after (re)starting SUMO, before the first episode, to fill the road."""
-    n_slots: int = 20
+    n_slots: int = 16
     """K, the number of CAV slots (``possible_agents``); see the README for how it was chosen."""
     max_neighbours: int = 8
     """N_max, rows of the neighbour matrix (Eq. 2), nearest first."""

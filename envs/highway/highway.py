@@ -36,7 +36,7 @@ def _sumo_errors() -> tuple[type[BaseException], ...]:
     import libsumo
     import traci
 
-    return (libsumo.TraCIException, traci.exceptions.TraCIException,
+    return (libsumo.TraCIException, libsumo.FatalTraCIError, traci.exceptions.TraCIException,
             traci.exceptions.FatalTraCIError)
 
 
@@ -69,11 +69,11 @@ class HighwayEnv(ParallelEnv):
         self.step_record: dict[str, Any] = {}
 
     # --- PettingZoo API --------------------------------------------------------------------
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as required
+    @functools.cache  # noqa: B019 - one space object per agent, as required
     def observation_space(self, agent: str) -> spaces.Box:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent: str) -> spaces.Discrete:
         return self._act_space
 
@@ -93,7 +93,7 @@ class HighwayEnv(ParallelEnv):
                                              ([], [], []), {}, 0)
         names = self.agents
         return ({a: obs[i] for i, a in enumerate(names)},
-                {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live))})
+                {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live, strict=False))})
 
     def step(self, actions: dict[str, Any]):
         if self._sumo is None:
@@ -102,7 +102,6 @@ class HighwayEnv(ParallelEnv):
         acts = self._validated_actions(actions, acting)
         prev = ([self._x[k] for k in acting], [self._lane[k] for k in acting],
                 [self._v[k] for k in acting])
-        restarted = False
         try:
             lane_cmd = self._apply_actions(acting, acts)
             self._sumo.simulationStep()
@@ -110,7 +109,7 @@ class HighwayEnv(ParallelEnv):
         except _sumo_errors() as err:
             self._recover(err)
             lane_cmd = np.zeros(len(acting), dtype=np.int64)
-            exits, collided, restarted = {k: "" for k in acting}, 0, True
+            exits, collided, _restarted = {k: "" for k in acting}, 0, True
         self.episode_step += 1
         truncate_all = self.episode_step >= self.config.episode_steps
         live = self._live_slots()
@@ -131,7 +130,8 @@ class HighwayEnv(ParallelEnv):
             for k in live:
                 if k not in exits and k not in acting:  # a CAV that entered during this step
                     agent, i = self.possible_agents[k], row_of[k]
-                    observations[agent] = obs[i]
+                    observations[agent], rewards[agent] = obs[i], 0.0
+                    terms[agent] = truncs[agent] = False
                     infos[agent] = self._slot_info(k, masks[i])
         self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided)
         self.agents = [] if truncate_all else [
@@ -156,6 +156,26 @@ class HighwayEnv(ParallelEnv):
         live = self._live_slots()
         _, masks = self._observe(live)
         return {self.possible_agents[k]: masks[i] for i, k in enumerate(live)}
+
+    def add_vehicle(self, cav: bool, objective: str, lane: int, x: float, speed: float) -> str:
+        """Insert a vehicle at a given place (scripted scenes, tests); it enters at the next
+        ``step``, a CAV then taking a slot. Returns its SUMO id."""
+        if self._sumo is None:
+            raise RuntimeError("add_vehicle() needs a running simulation: call reset() first")
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective={objective!r} is unknown: allowed are {OBJECTIVES}")
+        if not 0 <= lane < self.config.n_lanes:
+            raise ValueError(f"lane={lane!r} is out of range: allowed is 0..{self.config.n_lanes - 1}")
+        kind = "cav" if cav else "hdv"
+        self._added += 1
+        vid = f"{kind}_{objective}.added{self._added}"
+        # A CAV's SUMO route is the exit of its lane (SUMO refuses to insert a vehicle that
+        # cannot reach its route); its objective is ours, read from the id. HDVs route to
+        # their objective and must be placed where SUMO can still change lanes for it.
+        route = OBJECTIVES[self._in_target[:, lane].argmax()] if cav else objective
+        self._sumo.vehicle.add(vid, f"r_{route}", typeID=kind, departLane=str(lane),
+                               departPos=str(x), departSpeed=str(speed))
+        return vid
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -195,6 +215,7 @@ class HighwayEnv(ParallelEnv):
         self._standing = [0.0] * k
         self._last_obs = np.zeros((k, self.obs_dim), dtype=np.float32)
         self._used: set[int] = set(used or ())
+        self._added = 0
         for name in ("inserted", "cav_inserted", "cav_uncontrolled", "arrived", "collided",
                      "stalled", "cav_released", "sumo_restarts", "lost_in_restart",
                      *(f"cav_{e}" for e in EXITS)):
@@ -234,7 +255,7 @@ class HighwayEnv(ParallelEnv):
         cfg, veh = self.config, self._sumo.vehicle
         dv, vmax, top = cfg.acc_step * cfg.step_length, cfg.speed_limit, cfg.n_lanes - 1
         lane_cmd = []
-        for k, a in zip(acting, acts.tolist()):
+        for k, a in zip(acting, acts.tolist(), strict=False):
             vid, lane = self._slot_vid[k], self._lane[k]
             veh.setSpeed(vid, min(max(self._v[k] + (a % 3 - 1) * dv, 0.0), vmax))
             target = lane + a // 3 - 1
@@ -358,7 +379,7 @@ class HighwayEnv(ParallelEnv):
                                         self._obs_params)
         if live:
             self._last_obs[live] = obs
-            for k, front in zip(live, fronts):
+            for k, front in zip(live, fronts, strict=False):
                 self._gap[k] = front
         return obs, masks
 

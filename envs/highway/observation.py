@@ -60,7 +60,7 @@ def observe(
     rows, masks, fronts = [], [], []
     n = len(x)
     width = p.n_max * N_NBR_COLS
-    for e, g_e in zip(egos, goals):
+    for e, g_e in zip(egos, goals, strict=False):
         xe, le, ve = x[e], lane[e], v[e]
         gaps = [p.d_max, p.d_max, p.d_max]  # left, same, right
         close = [False, False, False]

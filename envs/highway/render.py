@@ -29,7 +29,7 @@ def draw(
         for ln in target_lanes[name]:
             row = MARGIN + (n_lanes - 1 - ln) * LANE_PX
             img[row + 2 : row + LANE_PX - 2, road_x1 : road_x1 + 4] = GOAL_COLOURS[g]
-    for xi, li, cav, gi in zip(x, lane, is_cav, goal):
+    for xi, li, cav, gi in zip(x, lane, is_cav, goal, strict=False):
         x1 = MARGIN + int(xi * PX_PER_M)
         x0 = max(MARGIN, x1 - int(length * PX_PER_M))
         row = MARGIN + (n_lanes - 1 - int(li)) * LANE_PX
