@@ -1,0 +1,200 @@
+"""Team reward wrappers (GR, CR, DR) over the highway env's step record.
+
+Each wrapper computes ONE team reward per step from ``env.unwrapped.step_record`` and gives
+it to every agent that acted in the step (each slot holding a CAV). Its components, which
+add up to it, go into ``infos[agent]["reward_components"]``. Agents whose vehicle entered
+during the step did not act and get 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from .config import RewardConfig
+from .potential import position_reward
+
+Components = dict[str, float]
+
+
+class TeamRewardWrapper(BaseParallelWrapper):
+    """Base class: subclasses implement :meth:`team_reward` (record -> components)."""
+
+    name = "base"
+
+    def __init__(self, env, config: RewardConfig | None = None) -> None:
+        super().__init__(env)
+        self.reward_config = config or RewardConfig()
+        cfg = env.unwrapped.config
+        targets = [cfg.target_lanes[o] for o in ("left", "straight", "right")]
+        self._target_lo = np.array([min(t) for t in targets], dtype=np.float64)
+        self._target_hi = np.array([max(t) for t in targets], dtype=np.float64)
+        self._speed_limit = cfg.speed_limit
+        self._road_length = cfg.road_length
+        self.last_components: Components = {}
+
+    def team_reward(self, record: dict[str, Any]) -> Components:
+        raise NotImplementedError
+
+    def step(self, actions):
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        record = self.env.unwrapped.step_record
+        if len(record["slots"]) == 0:
+            return obs, rewards, terms, truncs, infos
+        components = self.team_reward(record)
+        total = float(sum(components.values()))
+        self.last_components = components
+        names = self.env.unwrapped.possible_agents
+        for k in record["slots"]:
+            agent = names[k]
+            rewards[agent] = total
+            infos[agent]["reward_components"] = components
+        return obs, rewards, terms, truncs, infos
+
+    # Saved with checkpoints (CR's estimate); stateless rewards have nothing to save.
+    def get_reward_state(self) -> dict[str, float]:
+        return {}
+
+    def set_reward_state(self, state: dict[str, float]) -> None:
+        pass
+
+
+class GeneralReward(TeamRewardWrapper):
+    """GR, Eq. 18: (w1 sum v_i/v_max + w2 N_sat + w3 N_col + w4 N_LC) / N.
+
+    N is the number of vehicles on the road after the step (at least 1); the speed sum runs
+    over all of them (HDVs included); N_sat counts CAVs that left in a target lane this step,
+    N_col vehicles involved in a collision, N_LC CAVs that changed lanes this step and had
+    already changed within ``gr_lane_change_window`` steps.
+    """
+
+    name = "gr"
+
+    def __init__(self, env, config: RewardConfig | None = None) -> None:
+        super().__init__(env, config)
+        self._last_change: dict[int, int] = {}  # slot -> global step of its last lane change
+        self._t = 0
+
+    def team_reward(self, record: dict[str, Any]) -> Components:
+        c = self.reward_config
+        self._t += 1
+        n = max(1, record["n_road"])
+        frequent = 0
+        for k, change, outcome in zip(record["slots"], record["lane_change_cmd"], record["exit"]):
+            k = int(k)
+            if change:
+                last = self._last_change.get(k)
+                if last is not None and self._t - last <= c.gr_lane_change_window:
+                    frequent += 1
+                self._last_change[k] = self._t
+            if outcome:  # the slot's next vehicle starts with a clean history
+                self._last_change.pop(k, None)
+        n_sat = int(np.sum(record["exit"] == "success"))
+        return {
+            "speed": c.gr_w_speed * float(np.sum(record["road_v"])) / self._speed_limit / n,
+            "intention": c.gr_w_intention * n_sat / n,
+            "collision": c.gr_w_collision * record["n_collided"] / n,
+            "lane_change": c.gr_w_lane_change * frequent / n,
+        }
+
+
+class RewardCentering:
+    """Subtracts an estimate of the average reward r(pi) (Naik et al., "Reward Centering").
+
+    ``simple``: r_bar <- r_bar + beta (R - r_bar) after each reward, output R - r_bar (the
+    estimate before the update); ``fixed``: output R - offset.
+    """
+
+    def __init__(self, mode: str = "simple", beta: float = 1e-3, offset: float = 0.0,
+                 initial: float = 0.0) -> None:
+        self.mode, self.beta, self.offset = mode, beta, offset
+        self.r_bar = offset if mode == "fixed" else initial
+        self.updates = 0
+
+    def __call__(self, reward: float) -> float:
+        centered = reward - self.r_bar
+        if self.mode == "simple":
+            self.r_bar += self.beta * (reward - self.r_bar)
+            self.updates += 1
+        return centered
+
+    def state_dict(self) -> dict[str, float]:
+        return {"r_bar": float(self.r_bar), "updates": int(self.updates)}
+
+    def load_state_dict(self, state: dict[str, float]) -> None:
+        self.r_bar, self.updates = float(state["r_bar"]), int(state.get("updates", 0))
+
+
+class CenteredReward(GeneralReward):
+    """CR: GR minus the centering estimate; component ``centering`` = -r_bar."""
+
+    name = "cr"
+
+    def __init__(self, env, config: RewardConfig | None = None) -> None:
+        super().__init__(env, config)
+        c = self.reward_config
+        self.centering = RewardCentering(c.cr_mode, c.cr_beta, c.cr_offset, c.cr_initial)
+
+    def team_reward(self, record: dict[str, Any]) -> Components:
+        components = super().team_reward(record)
+        general = sum(components.values())
+        components["centering"] = self.centering(general) - general
+        return components
+
+    def get_reward_state(self) -> dict[str, float]:
+        return self.centering.state_dict()
+
+    def set_reward_state(self, state: dict[str, float]) -> None:
+        self.centering.load_state_dict(state)
+
+
+class DifferentiatedReward(TeamRewardWrapper):
+    """DR, Eq. 19: mean_i(w1 r_a + w2 r_p) + w3 r_flow + w4 r_safe, plus the arrival reward.
+
+    r_a (Eq. 20) is 1 when the CAV accelerates, or keeps a speed >= ``dr_high_speed`` v_max;
+    r_p (Eq. 22) = v . grad f_p at the position where the CAV took its action, with v_x the
+    speed it drove during the step and v_y the lane change it made; r_flow (Eq. 24) the mean
+    v / v_max of all vehicles on the road; r_safe (Eq. 25) the number of vehicles involved in
+    a collision; ``dr_arrival`` per CAV that left the road in a target lane.
+    """
+
+    name = "dr"
+
+    def team_reward(self, record: dict[str, Any]) -> Components:
+        c = self.reward_config
+        w1, w2, w3, w4 = c.dr_omega
+        lon = record["action"] % 3
+        r_a = (lon == 2) | ((lon == 1) & (record["v_prev"] >= c.dr_high_speed * self._speed_limit))
+        goal = record["goal"]
+        r_p = position_reward(
+            record["x_prev"], record["lane_prev"], record["v"], record["lane_change"],
+            self._target_lo[goal], self._target_hi[goal],
+            c.dr_road_length or self._road_length, c.dr_sigma, c.dr_zeta,
+        )
+        road_v = record["road_v"]
+        r_flow = float(np.mean(road_v)) / self._speed_limit if len(road_v) else 0.0
+        return {
+            "action": w1 * float(np.mean(r_a)),
+            "position": w2 * float(np.mean(r_p)),
+            "flow": w3 * r_flow,
+            "safety": w4 * float(record["n_collided"]),
+            "arrival": c.dr_arrival * float(np.sum(record["exit"] == "success")),
+        }
+
+
+class CallableReward(TeamRewardWrapper):
+    """A user's reward: ``fn(record, config) -> float | dict[str, float]`` (components)."""
+
+    name = "callable"
+
+    def __init__(self, env, fn: Callable, config: RewardConfig | None = None) -> None:
+        super().__init__(env, config)
+        self.fn = fn
+        self.name = getattr(fn, "__name__", "callable")
+
+    def team_reward(self, record: dict[str, Any]) -> Components:
+        out = self.fn(record, self.reward_config)
+        return {k: float(v) for k, v in out.items()} if isinstance(out, dict) else {"total": float(out)}

@@ -1,0 +1,152 @@
+"""GR, CR and DR: the equations checked numerically, and each wrapper on the real env."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_diffrew.rewards import (
+    RewardCentering,
+    RewardConfig,
+    make_reward_env,
+    position_reward,
+    potential,
+)
+
+L, SIGMA, ZETA = 250.0, 60.0, 1.0
+LEFT_BAND, STRAIGHT_BAND, RIGHT_BAND = (3, 3), (1, 2), (0, 0)
+
+
+def f(x, y, lo, hi):
+    return potential(x, y, lo, hi, L, SIGMA, ZETA)
+
+
+def test_position_reward_is_the_directional_derivative_of_the_potential():
+    rng = np.random.default_rng(0)
+    n = 2000
+    x = rng.uniform(0, 250, n)
+    lo = rng.integers(0, 4, n).astype(float)
+    hi = lo + rng.integers(0, 2, n)
+    y = rng.uniform(-0.5, 3.5, n)
+    away = (np.abs(y - lo) > 0.05) & (np.abs(y - hi) > 0.05) & ~((y > lo) & (y < hi))
+    x, y, lo, hi = x[away], y[away], lo[away], hi[away]
+    vx, vy = rng.uniform(0, 25, len(x)), rng.uniform(-1, 1, len(x))
+    h = 1e-6
+    numeric = (f(x + h * vx, y + h * vy, lo, hi) - f(x - h * vx, y - h * vy, lo, hi)) / (2 * h)
+    exact = position_reward(x, y, vx, vy, lo, hi, L, SIGMA, ZETA)
+    np.testing.assert_allclose(exact, numeric, rtol=1e-6, atol=1e-12)
+
+
+def test_forward_motion_is_rewarded_more_near_the_end_of_the_road():
+    # df/dx = f (l - x) / sigma^2 grows up to x = l - sigma (190 m), then falls to 0 at l.
+    x = np.linspace(0.0, L - SIGMA, 20)
+    r = position_reward(x, 0, 20.0, 0, *RIGHT_BAND)
+    assert np.all(r > 0) and np.all(np.diff(r) > 0)
+    near_end, near_entry = position_reward(np.array([240.0, 50.0]), 0, 20.0, 0, *RIGHT_BAND)
+    assert near_end > 10 * near_entry
+
+
+@pytest.mark.parametrize("lane, v_y, band, sign", [
+    (0, +1, LEFT_BAND, +1),     # toward the leftmost target lane
+    (2, -1, LEFT_BAND, -1),     # away from it
+    (3, -1, RIGHT_BAND, +1),    # toward the rightmost
+    (0, +1, STRAIGHT_BAND, +1),  # into the middle band
+    (3, +0, LEFT_BAND, 0),
+])
+def test_lane_change_toward_target_is_positive_away_negative(lane, v_y, band, sign):
+    r = position_reward(150.0, lane, 0.0, v_y, *band)
+    assert np.sign(r) == sign
+
+
+@pytest.mark.parametrize("lane, v_y, band", [
+    (3, -1, LEFT_BAND), (0, +1, RIGHT_BAND), (1, -1, STRAIGHT_BAND), (2, +1, STRAIGHT_BAND),
+    (1, +1, STRAIGHT_BAND),
+])
+def test_any_lane_change_at_a_target_lane_is_penalised(lane, v_y, band):
+    assert position_reward(150.0, lane, 0.0, v_y, *band) < 0
+
+
+def test_constant_added_to_the_potential_leaves_position_reward_unchanged():
+    # r_p depends on grad f only: compare finite-difference gradients of f and f + c.
+    x, y, vx, vy = 120.0, 1.3, 15.0, 0.4
+    h = 1e-5
+    for c in (0.0, 5.0, -100.0):
+        g = ((f(x + h * vx, y + h * vy, 0, 0) + c) - (f(x - h * vx, y - h * vy, 0, 0) + c)) / (2 * h)
+        assert g == pytest.approx(float(position_reward(x, y, vx, vy, 0, 0)), rel=1e-6)
+
+
+def test_centering_removes_a_constant_offset_and_tracks_the_mean():
+    rng = np.random.default_rng(1)
+    stream = rng.normal(2.0, 1.0, 20000)
+    plain, shifted = RewardCentering(beta=1e-2), RewardCentering(beta=1e-2)
+    out_plain = np.array([plain(r) for r in stream])
+    out_shifted = np.array([shifted(r + 50.0) for r in stream])
+    np.testing.assert_allclose(out_plain[-5000:], out_shifted[-5000:], atol=1e-6)
+    assert plain.r_bar == pytest.approx(2.0, abs=0.3)
+    assert shifted.r_bar == pytest.approx(52.0, abs=0.3)
+    fixed = RewardCentering(mode="fixed", offset=3.0)
+    assert fixed(5.0) == 2.0 and fixed.r_bar == 3.0
+
+
+def test_centering_state_round_trips():
+    a = RewardCentering(beta=0.1)
+    for r in (1.0, 2.0, 3.0):
+        a(r)
+    b = RewardCentering(beta=0.1)
+    b.load_state_dict(a.state_dict())
+    assert b(4.0) == a(4.0)
+
+
+@pytest.mark.parametrize("name", ["gr", "cr", "dr"])
+def test_reward_on_the_real_env_is_finite_shared_and_adds_up(make_env, name):
+    env = make_reward_env(make_env(penetration=1.0), name)
+    rng = np.random.default_rng(0)
+    _, infos = env.reset(seed=3)
+    seen = 0
+    for _ in range(400):
+        if not env.agents and env.unwrapped.episode_step >= 180:
+            _, infos = env.reset()
+        acting = list(env.agents)
+        actions = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in acting}
+        _, rewards, _, _, infos = env.step(actions)
+        if not acting:
+            continue
+        values = {rewards[a] for a in acting}
+        assert len(values) == 1
+        value = values.pop()
+        assert np.isfinite(value)
+        comps = infos[acting[0]]["reward_components"]
+        assert sum(comps.values()) == pytest.approx(value)
+        seen += 1
+    assert seen > 100
+
+
+def test_cr_estimate_is_part_of_the_wrapper_state(make_env):
+    env = make_reward_env(make_env(penetration=1.0), "cr")
+    env.reset(seed=3)
+    for _ in range(100):
+        env.step({a: 4 for a in env.agents})
+    state = env.get_reward_state()
+    assert state["updates"] > 0 and state["r_bar"] != 0.0
+
+
+def test_user_callable_reward(make_env):
+    env = make_reward_env(make_env(penetration=1.0), lambda rec, cfg: {"n": len(rec["slots"])})
+    env.reset(seed=3)
+    acting = list(env.agents)
+    _, rewards, *_ = env.step({a: 4 for a in acting})
+    assert all(rewards[a] == len(acting) for a in acting)
+
+
+def test_unknown_reward_name_lists_the_known_ones(make_env):
+    with pytest.raises(ValueError, match=r"\['cr', 'dr', 'gr'\]"):
+        make_reward_env(make_env(), "xr")
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"dr_sigma": -1.0}, "dr_sigma"), ({"cr_beta": 0.0}, "cr_beta"),
+    ({"cr_mode": "adaptive"}, "cr_mode"), ({"dr_omega": (1, 2)}, "dr_omega"),
+])
+def test_bad_reward_config_raises(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        RewardConfig(**kwargs)
