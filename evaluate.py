@@ -1,0 +1,69 @@
+"""Evaluate trained runs with the greedy policy and print the paper's metrics table.
+
+    python evaluate.py runs/mappo_dr_p0.5_s0_...                 # best.zip of the run
+    python evaluate.py runs/a runs/b --trials 3 --episodes 1000   # the paper's protocol
+    python evaluate.py runs/a/checkpoints/ep_0000100.zip --gif a.gif
+    python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
+
+Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of
+continuing traffic. The paper uses 3 trials of 1000 episodes; the default here is 3 x 20.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from sb3_diffrew.evaluation import CheckpointError, evaluate_run, table_frame
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_OR_CHECKPOINT")
+    p.add_argument("--trials", type=int, default=3, help="independent trials (seeds)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes per trial (paper: 1000)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
+    p.add_argument("--penetration", type=float, default=None, help="evaluate at another CAV share")
+    p.add_argument("--flow-per-lane", type=float, default=None, help="evaluate at another density")
+    p.add_argument("--gif", type=Path, default=None, help="record a 30 s top-down GIF of trial 1")
+    p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI)")
+    p.add_argument("--plot", type=Path, default=None, help="also draw training curves to this PNG")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    if args.trials < 1 or args.episodes < 1:
+        p.error("--trials and --episodes must be >= 1")
+    overrides = {k: v for k, v in (("penetration", args.penetration),
+                                   ("flow_per_lane", args.flow_per_lane)) if v is not None}
+    rows = []
+    for target in args.runs:
+        try:
+            rows.append(evaluate_run(target, args.trials, args.episodes, args.seed, overrides,
+                                     args.gif, args.gui, not args.no_progress))
+        except (CheckpointError, FileNotFoundError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+    frame = table_frame(rows)
+    table = Table(title=f"Greedy evaluation: {args.trials} trials x {args.episodes} episodes")
+    for col in frame.columns:
+        table.add_column(col)
+    for _, line in frame.iterrows():
+        table.add_row(*map(str, line.values))
+    Console(width=160).print(table)
+    for row in rows:
+        print(f"collisions per CAV [{row['run']}]: {row['collisions_per_cav_mean']:.3f}"
+              f"±{row['collisions_per_cav_std']:.3f}; tables in {Path(row['checkpoint']).parent}")
+    if args.plot is not None:
+        from sb3_diffrew.plot import plot_runs
+
+        plot_runs([Path(r) for r in args.runs], args.plot)
+        print(f"training curves: {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

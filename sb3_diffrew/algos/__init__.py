@@ -1,0 +1,114 @@
+"""Algorithm registry: names -> classes, with the paper's defaults (Table 2) in SB3 units.
+
+Budgets and frequencies are given in EPISODES (180 steps of one env copy) and converted
+here: SB3 counts ``num_timesteps`` in agent-steps (K slots x copies per vector step).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+
+ALGO_NAMES = ("mappo", "madqn", "qmix")
+
+RMSPROP = {"optimizer_class": th.optim.RMSprop,
+           "optimizer_kwargs": {"alpha": 0.99, "eps": 1e-5}}
+
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "mappo": {
+        "learning_rate": 3e-4,   # Table 2 (RMSprop)
+        "gamma": 0.98,           # Table 2
+        "n_steps_episodes": 2,   # rollout: 2 episodes per env copy
+        "batch_size": 256,       # occupied-slot samples per minibatch
+        "n_epochs": 5,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.01,
+        "vf_coef": 0.5,
+        "max_grad_norm": 10.0,
+        "net_arch": [64, 64],
+    },
+    "madqn": {
+        "learning_rate": 3e-4,        # Table 2 (RMSprop)
+        "gamma": 0.98,                # Table 2
+        "buffer_size": 100_000,       # Table 2
+        "batch_size": 32,             # Table 2
+        "target_update_episodes": 10,  # Table 2
+        "learning_starts_episodes": 2,
+        "train_freq": 4,              # vector steps between updates
+        "gradient_steps": 1,
+        "exploration_initial_eps": 1.0,
+        "exploration_final_eps": 0.05,
+        "exploration_fraction": 0.5,  # linear decay over this share of the budget
+        "max_grad_norm": 10.0,
+        "net_arch": [64, 64],
+    },
+}
+
+
+def default_hyperparams(algo: str) -> dict[str, Any]:
+    if algo == "qmix":
+        from ..qmix import QMIX
+
+        return QMIX.default_hyperparams()
+    return dict(DEFAULTS[algo])
+
+
+def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
+    unknown = set(hp) - set(default_hyperparams(algo))
+    if unknown:
+        raise ValueError(f"unknown {algo} hyperparameters {sorted(unknown)}; "
+                         f"allowed are {sorted(default_hyperparams(algo))}")
+
+
+def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_slots: int,
+                seed: int, device: str):
+    """A new model for ``venv`` with hyperparameters ``hp`` (episode units converted)."""
+    steps_per_episode = episode_steps * n_slots  # agent-steps of one copy's episode
+    if algo == "mappo":
+        from .mappo import MAPPO
+
+        return MAPPO(
+            "MlpPolicy", venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
+            n_steps=int(hp["n_steps_episodes"] * episode_steps), batch_size=hp["batch_size"],
+            n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
+            ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
+            policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
+            seed=seed, device=device, verbose=0)
+    if algo == "madqn":
+        from .madqn import MADQN
+
+        return MADQN(
+            "MlpPolicy", venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
+            buffer_size=hp["buffer_size"], batch_size=hp["batch_size"],
+            # SB3 divides target_update_interval by n_envs (K x copies): this is per episode.
+            target_update_interval=int(hp["target_update_episodes"] * steps_per_episode),
+            learning_starts=int(hp["learning_starts_episodes"] * steps_per_episode),
+            train_freq=hp["train_freq"], gradient_steps=hp["gradient_steps"],
+            exploration_initial_eps=hp["exploration_initial_eps"],
+            exploration_final_eps=hp["exploration_final_eps"],
+            exploration_fraction=hp["exploration_fraction"], max_grad_norm=hp["max_grad_norm"],
+            policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
+            seed=seed, device=device, verbose=0)
+    if algo == "qmix":
+        from ..qmix import QMIX
+
+        return QMIX(venv, seed=seed, device=device, **hp)
+    raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
+
+
+def algo_class(algo: str):
+    if algo == "mappo":
+        from .mappo import MAPPO
+
+        return MAPPO
+    if algo == "madqn":
+        from .madqn import MADQN
+
+        return MADQN
+    if algo == "qmix":
+        from ..qmix import QMIX
+
+        return QMIX
+    raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")

@@ -1,0 +1,214 @@
+"""Training callbacks: per-episode logs (TensorBoard, progress.csv, progress bar),
+periodic checkpoints, and a periodic greedy evaluation that keeps the best model.
+
+TensorBoard tags: ``charts/`` (team return, reward components, occupied share, env steps/s),
+``metrics/`` (Eq. 26-29 and collisions, as in evaluate.py), ``eval/`` (greedy evaluation);
+SB3's own ``train/`` keys appear as ``losses/``. Episode tags use the episode count as step.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import TensorBoardOutputFormat
+from torch.utils.tensorboard import SummaryWriter
+from tqdm import tqdm
+
+from .metrics import METRIC_NAMES, MetricsAccumulator
+from .run import checkpoint_path, save_sidecar
+
+TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"), ("time/", "charts/"))
+
+
+class NamespacedTensorBoard(TensorBoardOutputFormat):
+    """SB3's TensorBoard output with CleanRL-style tag namespaces."""
+
+    def write(self, key_values, key_excluded, step: int = 0) -> None:
+        renamed_values, renamed_excluded = {}, {}
+        for key, value in key_values.items():
+            new = key
+            for old, repl in TB_RENAMES:
+                if key.startswith(old):
+                    new = repl + key[len(old):]
+                    break
+            renamed_values[new], renamed_excluded[new] = value, key_excluded[key]
+        super().write(renamed_values, renamed_excluded, step)
+
+
+def episode_summaries(infos: list[dict]) -> list[dict[str, Any]]:
+    return [info["episode_metrics"] for info in infos if "episode_metrics" in info]
+
+
+class EpisodeLogger(BaseCallback):
+    """Logs every finished episode and shows a progress bar over the episode budget."""
+
+    def __init__(self, run_dir: Path, total_episodes: int, start_episode: int,
+                 hyperparams_text: str, show_progress: bool = True) -> None:
+        super().__init__()
+        self.run_dir = Path(run_dir)
+        self.total_episodes = total_episodes
+        self.episodes = start_episode
+        self.hyperparams_text = hyperparams_text
+        self.show_progress = show_progress
+        self.last_reward_state: dict[str, float] = {}
+        self._csv_fields: list[str] | None = None
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        self.writer = SummaryWriter(str(self.run_dir / "tb"), flush_secs=10)
+        if self.episodes == 0:
+            self.writer.add_text("hyperparameters", self.hyperparams_text)
+        self.bar = tqdm(total=self.total_episodes, initial=self.episodes, unit="ep",
+                        desc="training", disable=not self.show_progress, dynamic_ncols=True)
+        self._clock = (time.perf_counter(), self.num_timesteps)
+
+    def _on_step(self) -> bool:
+        for summary in episode_summaries(self.locals["infos"]):
+            self.episodes += 1
+            self._log(summary)
+            self.bar.update(1)
+        return True
+
+    def _log(self, s: dict[str, Any]) -> None:
+        now, steps = time.perf_counter(), self.num_timesteps
+        n_slots = self.training_env.n_slots
+        env_steps_per_s = (steps - self._clock[1]) / n_slots / max(now - self._clock[0], 1e-9)
+        self._clock = (now, steps)
+        row = {"episode": self.episodes, "timesteps": steps, "team_return": s["team_return"],
+               "occupied_share": s["occupied_share"], "env_steps_per_s": env_steps_per_s}
+        row.update({f"reward_{k}": v for k, v in s["components"].items()})
+        row.update({k: s["metrics"][k] for k in (*METRIC_NAMES, "collisions")})
+        w, ep = self.writer, self.episodes
+        w.add_scalar("charts/team_return", s["team_return"], ep)
+        for name, value in s["components"].items():
+            w.add_scalar(f"charts/reward/{name}", value, ep)
+        w.add_scalar("charts/occupied_share", s["occupied_share"], ep)
+        w.add_scalar("charts/env_steps_per_s", env_steps_per_s, ep)
+        for name in (*METRIC_NAMES, "collisions"):
+            value = s["metrics"][name]
+            if not math.isnan(value):
+                w.add_scalar(f"metrics/{name}", value, ep)
+        self.last_reward_state = s.get("reward_state", {})
+        for name, value in self.last_reward_state.items():
+            w.add_scalar(f"charts/reward_state/{name}", value, ep)
+        self._append_csv(row)
+        self.bar.set_postfix(ret=f"{s['team_return']:.3g}",
+                             succ=f"{s['metrics']['success_rate']:.0f}%", refresh=False)
+
+    def _append_csv(self, row: dict[str, Any]) -> None:
+        path = self.run_dir / "progress.csv"
+        if self._csv_fields is None:
+            if path.exists() and path.stat().st_size:
+                with open(path) as fh:
+                    self._csv_fields = next(csv.reader(fh))
+            else:
+                self._csv_fields = list(row)
+                with open(path, "w", newline="") as fh:
+                    csv.writer(fh).writerow(self._csv_fields)
+        with open(path, "a", newline="") as fh:
+            csv.DictWriter(fh, self._csv_fields, extrasaction="ignore").writerow(row)
+
+    def _on_training_end(self) -> None:
+        if self.bar is None:  # already closed (normal end, then the trainer's finally)
+            return
+        self.bar.close()
+        self.bar = None
+        self.writer.flush()
+        self.writer.close()
+
+
+class CheckpointSaver(BaseCallback):
+    """Every ``every`` episodes: the model, its reward state and (DQN) the replay buffer."""
+
+    def __init__(self, run_dir: Path, every: int, logger_cb: EpisodeLogger,
+                 save_replay: bool) -> None:
+        super().__init__()
+        self.run_dir, self.every, self.episode_log = Path(run_dir), every, logger_cb
+        self.save_replay = save_replay
+        self._last = logger_cb.episodes
+
+    def _on_step(self) -> bool:
+        if self.every > 0 and self.episode_log.episodes - self._last >= self.every:
+            self.save(self.episode_log.episodes)
+        return True
+
+    def save(self, episodes: int) -> Path:
+        self._last = episodes
+        path = checkpoint_path(self.run_dir, episodes)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_model(self.model, path, episodes, self.episode_log.last_reward_state)
+        if self.save_replay and hasattr(self.model, "save_replay_buffer"):
+            self.model.save_replay_buffer(self.run_dir / "replay_buffer.pkl")
+        return path
+
+
+def save_model(model, path: Path, episodes: int, reward_state: dict[str, float]) -> None:
+    tmp = path.with_name(path.stem + ".tmp.zip")
+    model.save(tmp)
+    tmp.replace(path)  # a kill mid-save never leaves a truncated checkpoint behind
+    save_sidecar(path, {"episodes": episodes, "reward_state": reward_state,
+                        "num_timesteps": int(model.num_timesteps)})
+
+
+def run_greedy_episodes(model, venv, episodes: int) -> tuple[dict[str, float], list[float]]:
+    """Greedy rollouts on ``venv`` until ``episodes`` episodes ended (over all copies)."""
+    obs = venv.reset()
+    acc = MetricsAccumulator()
+    returns: list[float] = []
+    state = None
+    starts = np.ones(venv.num_envs, dtype=bool)
+    while len(returns) < episodes:
+        action, state = model.predict(obs, state=state, episode_start=starts, deterministic=True,
+                                      action_masks=venv.action_masks())
+        obs, _, dones, infos = venv.step(action)
+        starts = dones
+        for s in episode_summaries(infos):
+            returns.append(s["team_return"])
+            acc.merge_raw(s["raw_metrics"])
+    return acc.summary(), returns
+
+
+class GreedyEvaluator(BaseCallback):
+    """Every ``every`` episodes, greedy episodes on a separate env process; keeps ``best.zip``
+    by success rate (ties: team return)."""
+
+    def __init__(self, run_dir: Path, make_env, every: int, n_episodes: int,
+                 logger_cb: EpisodeLogger) -> None:
+        super().__init__()
+        self.run_dir, self.make_env, self.every, self.n_episodes = Path(run_dir), make_env, every, n_episodes
+        self.episode_log = logger_cb
+        self._last = logger_cb.episodes
+        self.best: tuple[float, float] = (-math.inf, -math.inf)
+        self.venv = None
+
+    def _on_step(self) -> bool:
+        if self.every > 0 and self.episode_log.episodes - self._last >= self.every:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> dict[str, float]:
+        self._last = self.episode_log.episodes
+        if self.venv is None:
+            self.venv = self.make_env()
+        metrics, returns = run_greedy_episodes(self.model, self.venv, self.n_episodes)
+        w, ep = self.episode_log.writer, self.episode_log.episodes
+        w.add_scalar("eval/team_return", float(np.mean(returns)), ep)
+        for name in METRIC_NAMES:
+            if not math.isnan(metrics[name]):
+                w.add_scalar(f"eval/{name}", metrics[name], ep)
+        score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), float(np.mean(returns)))
+        if score > self.best:
+            self.best = score
+            save_model(self.model, self.run_dir / "best.zip", ep, self.episode_log.last_reward_state)
+        return metrics
+
+    def _on_training_end(self) -> None:
+        if self.venv is not None:
+            self.venv.close()
+            self.venv = None

@@ -1,0 +1,143 @@
+"""Greedy evaluation of a trained model: trials x episodes, the paper's metrics table."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from .algos import algo_class
+from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
+from .run import RunConfig, find_run_dir, latest_checkpoint, load_config
+from .vec_env import make_padded_env
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable, or made for another env configuration."""
+
+
+def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
+    """(run folder, model file) for a run folder (best, else final, else latest) or a file."""
+    target = Path(target)
+    if not target.exists():
+        raise CheckpointError(f"{target} does not exist: give a run folder or a checkpoint .zip")
+    run_dir = find_run_dir(target)
+    if target.is_file():
+        return run_dir, target
+    for name in ("best.zip", "final.zip"):
+        if (run_dir / name).exists():
+            return run_dir, run_dir / name
+    latest = latest_checkpoint(run_dir)
+    if latest is None:
+        raise CheckpointError(f"{run_dir} holds no model (best.zip, final.zip or checkpoints/)")
+    return run_dir, latest
+
+
+def load_checked_model(cfg: RunConfig, path: Path, env_obs_dim: int, n_slots: int):
+    try:
+        model = algo_class(cfg.algo).load(path, device="cpu")
+    except Exception as err:  # noqa: BLE001 - any failure to read is reported the same way
+        raise CheckpointError(f"cannot load {cfg.algo} checkpoint {path}: {err}") from err
+    shape = tuple(model.observation_space.shape)
+    if shape != (env_obs_dim,):
+        raise CheckpointError(
+            f"{path} was trained for observations of shape {shape}, but this env configuration "
+            f"gives ({env_obs_dim},): check max_neighbours and the env settings")
+    trained_slots = getattr(model, "n_slots", n_slots)
+    if trained_slots != n_slots:
+        raise CheckpointError(f"{path} was trained with n_slots={trained_slots}, the env has {n_slots}")
+    return model
+
+
+@dataclass
+class TrialResult:
+    metrics: dict[str, float]
+    mean_return: float
+
+
+def run_trial(model, env, seed: int, episodes: int, frames: list | None = None,
+              max_frames: int = 0, progress: tqdm | None = None) -> TrialResult:
+    agents = env.possible_agents
+    obs, infos = env.reset(seed=seed)
+    acc, returns = MetricsAccumulator(env.unwrapped.config.step_length), []
+    state, starts = None, np.ones(len(agents), dtype=bool)
+    while len(returns) < episodes:
+        batch = np.stack([obs[a] for a in agents])
+        masks = np.stack([infos[a]["action_mask"] for a in agents])
+        actions, state = model.predict(batch, state=state, episode_start=starts,
+                                       deterministic=True, action_masks=masks)
+        obs, _, terms, truncs, infos = env.step(dict(zip(agents, np.asarray(actions).tolist())))
+        starts = np.array([terms[a] or truncs[a] for a in agents])
+        if frames is not None and len(frames) < max_frames:
+            frames.append(env.render())
+        summary = infos[agents[0]].get("episode_metrics")
+        if summary is not None:
+            returns.append(summary["team_return"])
+            acc.merge_raw(summary["raw_metrics"])
+            if progress is not None:
+                progress.update(1)
+            obs, infos = env.reset()  # the traffic goes on
+    return TrialResult(acc.summary(), float(np.mean(returns)))
+
+
+def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 1000,
+                 env_overrides: dict[str, Any] | None = None, gif: Path | None = None,
+                 gui: bool = False, show_progress: bool = True) -> dict[str, Any]:
+    """Evaluate one run; returns its table row (means and stds over trials)."""
+    run_dir, path = resolve_checkpoint(target)
+    cfg = load_config(run_dir)
+    env_cfg = cfg.env_config.replace(**(env_overrides or {}))
+    if gui:
+        env_cfg = env_cfg.replace(render_mode="human", backend="traci")
+    elif gif is not None:
+        env_cfg = env_cfg.replace(render_mode="rgb_array")
+    env = make_padded_env(env_cfg, cfg.reward, cfg.reward_cfg)
+    model = load_checked_model(cfg, path, env.unwrapped.obs_dim, env_cfg.n_slots)
+    results, frames = [], ([] if gif is not None else None)
+    bar = tqdm(total=trials * episodes, unit="ep", desc=f"evaluating {run_dir.name}",
+               disable=not show_progress)
+    try:
+        for trial in range(trials):
+            results.append(run_trial(model, env, seed + trial, episodes,
+                                     frames if trial == 0 else None, 300, bar))
+    finally:
+        bar.close()
+        env.close()
+    if gif is not None and frames:
+        import imageio.v2 as imageio
+
+        imageio.mimsave(gif, frames, duration=env_cfg.step_length, loop=0)
+    row: dict[str, Any] = {"run": run_dir.name, "checkpoint": str(path), "algo": cfg.algo,
+                           "reward": cfg.reward, "penetration": env_cfg.penetration,
+                           "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
+                           "episodes": episodes}
+    for name in METRIC_NAMES:
+        values = np.array([r.metrics[name] for r in results], dtype=float)
+        row[f"{name}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
+        row[f"{name}_std"] = float(np.nanstd(values)) if np.isfinite(values).any() else math.nan
+    row["return_mean"] = float(np.mean([r.mean_return for r in results]))
+    write_tables(run_dir / "eval", [row])
+    return row
+
+
+def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """Tables 3-5 layout: one row per run, metrics as mean +- std across trials."""
+    out = []
+    for r in rows:
+        line = {"Algo": r["algo"], "Pene. Rate": f"{100 * r['penetration']:.0f}%",
+                "Rew. Fn.": r["reward"].upper()}
+        for name in METRIC_NAMES:
+            line[METRIC_LABELS[name]] = f"{r[f'{name}_mean']:.2f}±{r[f'{name}_std']:.2f}"
+        out.append(line)
+    return pd.DataFrame(out)
+
+
+def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).to_csv(folder / "metrics.csv", index=False)
+    (folder / "metrics.md").write_text(table_frame(rows).to_markdown(index=False) + "\n")

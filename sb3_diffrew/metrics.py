@@ -1,0 +1,108 @@
+"""The paper's evaluation metrics (Eq. 26-29), from the env's step records.
+
+One accumulator serves both the training logs (one summary per episode) and ``evaluate.py``
+(one summary over many episodes), so the numbers are computed the same way.
+
+- **Avg. Speed** (Eq. 26, m/s): the mean over steps of the mean speed of ALL vehicles on the
+  250 m road (HDVs included) at that step; steps with an empty road are skipped.
+- **Min. Gap** (Eq. 27, m): per episode, the smallest bumper-to-bumper gap between a CAV and
+  the vehicle ahead of it in its lane, over all CAVs and steps (a CAV with no vehicle ahead on
+  the road does not count); averaged over the episodes that had such a gap.
+- **LC. Freq.** (Eq. 28, times/min): lane-change actions taken by CAVs (after the lane
+  boundary rule of Eq. 7) divided by CAV-minutes on the road, i.e. sum_t n_LC,t divided by
+  sum_t n_CAV,t * dt / 60.
+- **Succ. Rate** (Eq. 29, %): CAVs that left the road in a target lane divided by all CAVs that
+  ended in the period (success, wrong lane, collision or stalled).
+- **Collisions per CAV**: CAVs that ended in a collision divided by the same denominator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+METRIC_NAMES = ("avg_speed", "min_gap", "lc_freq", "success_rate", "collisions_per_cav")
+METRIC_LABELS = {
+    "avg_speed": "Avg. Speed (m/s)",
+    "min_gap": "Min. Gap (m)",
+    "lc_freq": "LC. Freq. (times/min)",
+    "success_rate": "Succ. Rate (%)",
+    "collisions_per_cav": "Collisions per CAV",
+}
+
+
+@dataclass
+class MetricsAccumulator:
+    """Feed it every step record with :meth:`add_step`; close episodes with :meth:`end_episode`."""
+
+    step_length: float = 0.1
+    speed_sum: float = 0.0
+    speed_steps: int = 0
+    lane_changes: int = 0
+    cav_steps: int = 0
+    exits: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
+        ("success", "wrong_lane", "collision", "stalled"), 0))
+    episode_min_gaps: list[float] = field(default_factory=list)
+    collided_vehicles: int = 0
+    _episode_min_gap: float = math.inf
+
+    def add_step(self, record: dict[str, Any]) -> None:
+        road_v = record["road_v"]
+        if len(road_v):
+            self.speed_sum += float(np.mean(road_v))
+            self.speed_steps += 1
+        n = len(record["slots"])
+        if n:
+            self.cav_steps += n
+            self.lane_changes += int(np.count_nonzero(record["lane_change_cmd"]))
+            gaps = record["gap"]
+            leaders = gaps[np.isfinite(gaps) & (gaps < _NO_LEADER)]
+            if len(leaders):
+                self._episode_min_gap = min(self._episode_min_gap, float(leaders.min()))
+            for outcome in record["exit"]:
+                if outcome:
+                    self.exits[outcome] += 1
+        self.collided_vehicles += int(record["n_collided"])
+
+    def end_episode(self) -> None:
+        if math.isfinite(self._episode_min_gap):
+            self.episode_min_gaps.append(self._episode_min_gap)
+        self._episode_min_gap = math.inf
+
+    def raw(self) -> dict[str, Any]:
+        """The counts behind :meth:`summary`, to merge accumulators from other processes."""
+        return {"speed_sum": self.speed_sum, "speed_steps": self.speed_steps,
+                "lane_changes": self.lane_changes, "cav_steps": self.cav_steps,
+                "exits": dict(self.exits), "episode_min_gaps": list(self.episode_min_gaps),
+                "collided_vehicles": self.collided_vehicles}
+
+    def merge_raw(self, raw: dict[str, Any]) -> None:
+        self.speed_sum += raw["speed_sum"]
+        self.speed_steps += raw["speed_steps"]
+        self.lane_changes += raw["lane_changes"]
+        self.cav_steps += raw["cav_steps"]
+        for outcome, n in raw["exits"].items():
+            self.exits[outcome] += n
+        self.episode_min_gaps.extend(raw["episode_min_gaps"])
+        self.collided_vehicles += raw["collided_vehicles"]
+
+    def summary(self) -> dict[str, float]:
+        ended = sum(self.exits.values())
+        cav_minutes = self.cav_steps * self.step_length / 60.0
+        nan = float("nan")
+        return {
+            "avg_speed": self.speed_sum / self.speed_steps if self.speed_steps else nan,
+            "min_gap": float(np.mean(self.episode_min_gaps)) if self.episode_min_gaps else nan,
+            "lc_freq": self.lane_changes / cav_minutes if cav_minutes else nan,
+            "success_rate": 100.0 * self.exits["success"] / ended if ended else nan,
+            "collisions_per_cav": self.exits["collision"] / ended if ended else nan,
+            "cavs_ended": float(ended),
+            "collisions": float(self.collided_vehicles),
+        }
+
+
+# The env reports d_max (1000 m) for "no vehicle ahead"; anything at or above counts as none.
+_NO_LEADER = 999.0

@@ -1,0 +1,114 @@
+"""A training run's resolved configuration and its folder on disk.
+
+``runs/<algo>_<reward>_p<pen>_s<seed>_<time>/`` holds ``config.yaml`` (everything needed to
+rebuild the env and the model), ``command.txt`` (every command that wrote to the run),
+``tb/`` (TensorBoard events), ``checkpoints/`` (periodic, with their reward state),
+``best.zip``, ``final.zip`` and ``progress.csv`` (one row per training episode).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import shlex
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from envs.highway.config import HighwayConfig
+
+from .rewards import RewardConfig
+
+CONFIG_FILE = "config.yaml"
+CHECKPOINT_DIR = "checkpoints"
+
+
+@dataclass
+class RunConfig:
+    algo: str = "mappo"
+    reward: str = "dr"
+    seed: int = 0
+    episodes: int = 1000
+    n_envs: int = 2
+    device: str = "cpu"
+    checkpoint_every: int = 100
+    eval_every: int = 200
+    eval_episodes: int = 5
+    env: dict[str, Any] = field(default_factory=dict)
+    reward_config: dict[str, Any] = field(default_factory=dict)
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def env_config(self) -> HighwayConfig:
+        return HighwayConfig.from_dict(self.env)
+
+    @property
+    def reward_cfg(self) -> RewardConfig:
+        return RewardConfig.from_dict(self.reward_config)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> RunConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+
+def default_run_name(cfg: RunConfig) -> str:
+    pen = cfg.env.get("penetration", HighwayConfig().penetration)
+    return f"{cfg.algo}_{cfg.reward}_p{pen:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def save_config(run_dir: Path, cfg: RunConfig) -> None:
+    (run_dir / CONFIG_FILE).write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+
+
+def load_config(run_dir: Path) -> RunConfig:
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found: {run_dir} is not a training run folder")
+    return RunConfig.from_dict(yaml.safe_load(path.read_text()))
+
+
+def record_command(run_dir: Path) -> None:
+    with open(run_dir / "command.txt", "a") as fh:
+        fh.write(shlex.join([sys.executable, *sys.argv]) + "\n")
+
+
+def checkpoint_path(run_dir: Path, episodes: int) -> Path:
+    return Path(run_dir) / CHECKPOINT_DIR / f"ep_{episodes:07d}.zip"
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    found = sorted((Path(run_dir) / CHECKPOINT_DIR).glob("ep_*.zip"))
+    return found[-1] if found else None
+
+
+def checkpoint_episodes(path: Path) -> int:
+    match = re.search(r"ep_(\d+)", Path(path).name)
+    return int(match.group(1)) if match else 0
+
+
+def save_sidecar(model_path: Path, data: dict[str, Any]) -> None:
+    """Facts that travel with a checkpoint: episodes done, reward state (CR's estimate)."""
+    model_path.with_suffix(".json").write_text(json.dumps(data, indent=1))
+
+
+def load_sidecar(model_path: Path) -> dict[str, Any]:
+    path = Path(model_path).with_suffix(".json")
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def find_run_dir(path: Path) -> Path:
+    """The run folder of a run folder or of a checkpoint inside one."""
+    path = Path(path)
+    for candidate in (path, *path.parents):
+        if (candidate / CONFIG_FILE).exists():
+            return candidate
+    raise FileNotFoundError(f"no {CONFIG_FILE} found at or above {path}: not a training run")

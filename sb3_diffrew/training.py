@@ -1,0 +1,105 @@
+"""One training run, start to finish: env, model, callbacks, checkpoints, resume."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.logger import Logger
+
+from .algos import algo_class, build_model, default_hyperparams
+from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, save_model
+from .run import RunConfig, latest_checkpoint, load_sidecar, save_config
+from .vec_env import make_vec_env
+
+EVAL_SEED_OFFSET = 10_000
+
+
+def resolve_device(device: str) -> str:
+    if device == "auto":
+        return "cuda" if th.cuda.is_available() else "cpu"
+    if device == "cuda" and not th.cuda.is_available():
+        raise ValueError("--device cuda was asked for but no CUDA device is available")
+    return device
+
+
+def hyperparams_markdown(cfg: RunConfig, hp: dict[str, Any]) -> str:
+    rows = [f"|{k}|{v}|" for k, v in cfg.to_dict().items() if k != "hyperparams"]
+    rows += [f"|{k}|{v}|" for k, v in hp.items()]
+    return "|parameter|value|\n|-|-|\n" + "\n".join(rows)
+
+
+class _Terminate(Exception):
+    pass
+
+
+def _raise_terminate(signum, frame):  # noqa: ARG001
+    raise _Terminate()
+
+
+def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bool = True) -> Path:
+    """Train (or continue) the run in ``run_dir``; returns the final model's path."""
+    run_dir = Path(run_dir)
+    env_cfg, reward_cfg = cfg.env_config, cfg.reward_cfg
+    device = resolve_device(cfg.device)
+    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    with_state = cfg.algo == "qmix"
+    steps_per_episode = env_cfg.episode_steps * env_cfg.n_slots
+    venv = make_vec_env(env_cfg, cfg.reward, reward_cfg, cfg.n_envs, with_state=with_state)
+    start_episode = 0
+    if resume:
+        ckpt = latest_checkpoint(run_dir)
+        if ckpt is None:
+            venv.close()
+            raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
+        side = load_sidecar(ckpt)
+        model = algo_class(cfg.algo).load(ckpt, env=venv, device=device)
+        replay = run_dir / "replay_buffer.pkl"
+        if replay.exists() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(replay)
+        start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
+        if side.get("reward_state"):
+            venv.set_options({"reward_state": side["reward_state"]})
+        venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
+    else:
+        save_config(run_dir, cfg)
+        model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, env_cfg.n_slots,
+                            cfg.seed, device)
+    tb_dir = run_dir / "tb"
+    tb_dir.mkdir(parents=True, exist_ok=True)
+    model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir))]))
+    episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
+                                hyperparams_markdown(cfg, hp), show_progress)
+    saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, save_replay=True)
+    evaluator = GreedyEvaluator(
+        run_dir, lambda: _eval_env(cfg, with_state), cfg.eval_every, cfg.eval_episodes, episode_log)
+    remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
+    previous = signal.signal(signal.SIGTERM, _raise_terminate)
+    try:
+        model.learn(total_timesteps=remaining, callback=[episode_log, saver, evaluator],
+                    reset_num_timesteps=not resume)
+    except (KeyboardInterrupt, _Terminate):
+        path = saver.save(episode_log.episodes)
+        print(f"\ninterrupted: checkpoint {path} written; continue with --resume {run_dir}")
+        raise KeyboardInterrupt from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if episode_log.bar is not None:
+            episode_log._on_training_end()
+        evaluator._on_training_end()
+        venv.close()
+    saver.save(episode_log.episodes)
+    final = run_dir / "final.zip"
+    save_model(model, final, episode_log.episodes, episode_log.last_reward_state)
+    if not (run_dir / "best.zip").exists():
+        save_model(model, run_dir / "best.zip", episode_log.episodes, episode_log.last_reward_state)
+    return final
+
+
+def _eval_env(cfg: RunConfig, with_state: bool):
+    env_cfg = cfg.env_config.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
+    venv = make_vec_env(env_cfg, cfg.reward, cfg.reward_cfg, 1, with_state=with_state)
+    venv.seed(cfg.seed + EVAL_SEED_OFFSET)
+    return venv

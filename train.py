@@ -1,0 +1,117 @@
+"""Train shared-policy agents on the SUMO highway with a chosen reward.
+
+    python train.py                                  # MAPPO + DR at 50 % penetration
+    python train.py --algo madqn --reward cr --penetration 0.75 --episodes 2000
+    python train.py --set learning_rate=1e-4 --set env.flow_per_lane=400 --set reward.dr_sigma=40
+    python train.py --resume runs/mappo_dr_p0.5_s0_20261213-080000
+
+Budgets and frequencies are in episodes (18 s = 180 decisions of one env copy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams
+from sb3_diffrew.rewards import REWARDS, RewardConfig
+from sb3_diffrew.run import RunConfig, default_run_name, find_run_dir, load_config, record_command
+
+DEFAULT_EPISODES = 300  # about 10 minutes of MAPPO on 2 cores (see README)
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argparse.ArgumentParser]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--algo", choices=ALGO_NAMES, default="mappo", help="learning algorithm")
+    p.add_argument("--reward", choices=sorted(REWARDS), default="dr", help="reward function")
+    p.add_argument("--penetration", type=float, default=0.5, help="CAV share of inserted vehicles, in [0, 1]")
+    p.add_argument("--flow-per-lane", type=float, default=250.0, help="inflow in veh/h/lane")
+    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="training budget in episodes")
+    p.add_argument("--seed", type=int, default=0, help="seed of SUMO, torch and numpy")
+    p.add_argument("--n-envs", type=int, default=2, help="env copies, one worker process each")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
+    p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
+    p.add_argument("--run-name", default=None, help="run folder name (default: algo_reward_p<pen>_s<seed>_<time>)")
+    p.add_argument("--resume", type=Path, default=None, metavar="RUN", help="continue this run folder")
+    p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
+    p.add_argument("--eval-every", type=int, default=100, help="episodes between greedy evaluations (0: off)")
+    p.add_argument("--eval-episodes", type=int, default=4, help="episodes per greedy evaluation")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a hyperparameter (learning_rate=1e-4), env field (env.n_slots=20) "
+                        "or reward field (reward.dr_sigma=40); repeatable")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p.parse_args(argv), p
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {"hyperparams": {}, "env": {}, "reward_config": {}}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        key, raw = item.split("=", 1)
+        value = yaml.safe_load(raw)
+        if key.startswith("env."):
+            out["env"][key[4:]] = value
+        elif key.startswith("reward."):
+            out["reward_config"][key[7:]] = value
+        else:
+            out["hyperparams"][key] = value
+    return out
+
+
+def build_config(args: argparse.Namespace) -> RunConfig:
+    """The resolved run configuration; raises ValueError on any bad value."""
+    overrides = parse_overrides(args.set)
+    env = {"penetration": args.penetration, "flow_per_lane": args.flow_per_lane, **overrides["env"]}
+    HighwayConfig.from_dict(env)  # validates
+    RewardConfig.from_dict(overrides["reward_config"])
+    check_hyperparams(args.algo, overrides["hyperparams"])
+    for name in ("episodes", "n_envs"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
+    return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=args.episodes,
+                     n_envs=args.n_envs, device=args.device, checkpoint_every=args.checkpoint_every,
+                     eval_every=args.eval_every, eval_episodes=args.eval_episodes, env=env,
+                     reward_config=overrides["reward_config"], hyperparams=overrides["hyperparams"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args, parser = parse_args(argv)
+    try:
+        if args.resume is not None:
+            run_dir = find_run_dir(args.resume)
+            cfg = load_config(run_dir)
+            if "--episodes" in (argv if argv is not None else sys.argv[1:]):
+                cfg.episodes = args.episodes  # extend the budget of a resumed run
+        else:
+            cfg = build_config(args)
+            run_dir = args.run_dir / (args.run_name or default_run_name(cfg))
+            if run_dir.exists() and any(run_dir.iterdir()):
+                raise ValueError(f"run folder {run_dir} exists already; use --resume {run_dir} "
+                                 "to continue it or pick another --run-name")
+        from sb3_diffrew.training import resolve_device
+
+        resolve_device(cfg.device)
+    except (ValueError, FileNotFoundError) as err:
+        parser.error(str(err))  # exit code 2, before anything starts
+    run_dir.mkdir(parents=True, exist_ok=True)
+    record_command(run_dir)
+    from sb3_diffrew.training import train
+
+    try:
+        final = train(cfg, run_dir, resume=args.resume is not None, show_progress=not args.no_progress)
+    except KeyboardInterrupt:
+        return 130
+    print(f"\nrun folder: {run_dir}\nfinal model: {final}\n"
+          f"evaluate it with:\n  python evaluate.py {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
