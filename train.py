@@ -37,7 +37,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--n-envs", type=int, default=2, help="env copies, one worker process each")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
-    p.add_argument("--run-name", default=None, help="run folder name (default: algo_reward_p<pen>_s<seed>_<time>)")
+    p.add_argument("--run-name", default=None,
+                   help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN", help="continue this run folder")
     p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
     p.add_argument("--eval-every", type=int, default=100, help="episodes between greedy evaluations (0: off)")
@@ -45,6 +46,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a hyperparameter (learning_rate=1e-4), env field (env.n_slots=20) "
                         "or reward field (reward.dr_sigma=40); repeatable")
+    p.add_argument("--save-replay", action="store_true",
+                   help="also keep QMIX's replay buffer with checkpoints (MADQN's is always kept)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p.parse_args(argv), p
 
@@ -105,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     from sb3_diffrew.training import train
 
     try:
-        final = train(cfg, run_dir, resume=args.resume is not None, show_progress=not args.no_progress)
+        final = train(cfg, run_dir, resume=args.resume is not None,
+                      show_progress=not args.no_progress, save_replay=args.save_replay)
     except KeyboardInterrupt:
         return 130
     print(f"\nrun folder: {run_dir}\nfinal model: {final}\n"

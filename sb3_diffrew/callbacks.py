@@ -21,7 +21,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from .metrics import METRIC_NAMES, MetricsAccumulator
-from .run import checkpoint_path, save_sidecar
+from .run import checkpoint_path, model_suffix, save_sidecar
 
 TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"), ("time/", "charts/"))
 
@@ -140,16 +140,20 @@ class CheckpointSaver(BaseCallback):
 
     def save(self, episodes: int) -> Path:
         self._last = episodes
-        path = checkpoint_path(self.run_dir, episodes)
+        path = checkpoint_path(self.run_dir, episodes, model_suffix(self.model))
         path.parent.mkdir(parents=True, exist_ok=True)
         save_model(self.model, path, episodes, self.episode_log.last_reward_state)
         if self.save_replay and hasattr(self.model, "save_replay_buffer"):
-            self.model.save_replay_buffer(self.run_dir / "replay_buffer.pkl")
+            self.model.save_replay_buffer(self.run_dir / replay_file(self.model))
         return path
 
 
+def replay_file(model) -> str:
+    return getattr(model, "REPLAY_FILE", "replay_buffer.pkl")
+
+
 def save_model(model, path: Path, episodes: int, reward_state: dict[str, float]) -> None:
-    tmp = path.with_name(path.stem + ".tmp.zip")
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
     model.save(tmp)
     tmp.replace(path)  # a kill mid-save never leaves a truncated checkpoint behind
     save_sidecar(path, {"episodes": episodes, "reward_state": reward_state,
@@ -175,7 +179,7 @@ def run_greedy_episodes(model, venv, episodes: int) -> tuple[dict[str, float], l
 
 
 class GreedyEvaluator(BaseCallback):
-    """Every ``every`` episodes, greedy episodes on a separate env process; keeps ``best.zip``
+    """Every ``every`` episodes, greedy episodes on a separate env process; keeps ``best``
     by success rate (ties: team return)."""
 
     def __init__(self, run_dir: Path, make_env, every: int, n_episodes: int,
@@ -205,7 +209,8 @@ class GreedyEvaluator(BaseCallback):
         score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), float(np.mean(returns)))
         if score > self.best:
             self.best = score
-            save_model(self.model, self.run_dir / "best.zip", ep, self.episode_log.last_reward_state)
+            best = self.run_dir / f"best{model_suffix(self.model)}"
+            save_model(self.model, best, ep, self.episode_log.last_reward_state)
         return metrics
 
     def _on_training_end(self) -> None:

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from .algos import algo_class
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
-from .run import RunConfig, find_run_dir, latest_checkpoint, load_config
+from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, named_model
 from .vec_env import make_padded_env
 
 
@@ -29,9 +29,10 @@ def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
     run_dir = find_run_dir(target)
     if target.is_file():
         return run_dir, target
-    for name in ("best.zip", "final.zip"):
-        if (run_dir / name).exists():
-            return run_dir, run_dir / name
+    for name in ("best", "final"):
+        path = named_model(run_dir, name)
+        if path is not None:
+            return run_dir, path
     latest = latest_checkpoint(run_dir)
     if latest is None:
         raise CheckpointError(f"{run_dir} holds no model (best.zip, final.zip or checkpoints/)")

@@ -81,13 +81,30 @@ def record_command(run_dir: Path) -> None:
         fh.write(shlex.join([sys.executable, *sys.argv]) + "\n")
 
 
-def checkpoint_path(run_dir: Path, episodes: int) -> Path:
-    return Path(run_dir) / CHECKPOINT_DIR / f"ep_{episodes:07d}.zip"
+MODEL_SUFFIXES = (".zip", ".safetensors")  # SB3 algorithms, QMIX
+
+
+def model_suffix(model) -> str:
+    return getattr(model, "MODEL_SUFFIX", ".zip")
+
+
+def checkpoint_path(run_dir: Path, episodes: int, suffix: str = ".zip") -> Path:
+    return Path(run_dir) / CHECKPOINT_DIR / f"ep_{episodes:07d}{suffix}"
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    found = sorted((Path(run_dir) / CHECKPOINT_DIR).glob("ep_*.zip"))
+    found = sorted(p for p in (Path(run_dir) / CHECKPOINT_DIR).glob("ep_*")
+                   if p.suffix in MODEL_SUFFIXES and ".tmp" not in p.name)
     return found[-1] if found else None
+
+
+def named_model(run_dir: Path, name: str) -> Path | None:
+    """``best`` or ``final`` model file of a run, whatever the algorithm's file format."""
+    for suffix in MODEL_SUFFIXES:
+        path = Path(run_dir) / f"{name}{suffix}"
+        if path.exists():
+            return path
+    return None
 
 
 def checkpoint_episodes(path: Path) -> int:

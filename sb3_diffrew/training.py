@@ -10,8 +10,15 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 
 from .algos import algo_class, build_model, default_hyperparams
-from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, save_model
-from .run import RunConfig, latest_checkpoint, load_sidecar, save_config
+from .callbacks import (
+    CheckpointSaver,
+    EpisodeLogger,
+    GreedyEvaluator,
+    NamespacedTensorBoard,
+    replay_file,
+    save_model,
+)
+from .run import RunConfig, latest_checkpoint, load_sidecar, model_suffix, named_model, save_config
 from .vec_env import make_vec_env
 
 EVAL_SEED_OFFSET = 10_000
@@ -39,7 +46,8 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
     raise _Terminate()
 
 
-def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bool = True) -> Path:
+def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bool = True,
+          save_replay: bool = False) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path."""
     run_dir = Path(run_dir)
     env_cfg, reward_cfg = cfg.env_config, cfg.reward_cfg
@@ -56,7 +64,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
             raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
         side = load_sidecar(ckpt)
         model = algo_class(cfg.algo).load(ckpt, env=venv, device=device)
-        replay = run_dir / "replay_buffer.pkl"
+        replay = run_dir / replay_file(model)
         if replay.exists() and hasattr(model, "load_replay_buffer"):
             model.load_replay_buffer(replay)
         start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
@@ -72,7 +80,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
     model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir))]))
     episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                 hyperparams_markdown(cfg, hp), show_progress)
-    saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, save_replay=True)
+    saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
+                            save_replay=cfg.algo == "madqn" or save_replay)
     evaluator = GreedyEvaluator(
         run_dir, lambda: _eval_env(cfg, with_state), cfg.eval_every, cfg.eval_episodes, episode_log)
     remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
@@ -91,10 +100,11 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
         evaluator._on_training_end()
         venv.close()
     saver.save(episode_log.episodes)
-    final = run_dir / "final.zip"
+    suffix = model_suffix(model)
+    final = run_dir / f"final{suffix}"
     save_model(model, final, episode_log.episodes, episode_log.last_reward_state)
-    if not (run_dir / "best.zip").exists():
-        save_model(model, run_dir / "best.zip", episode_log.episodes, episode_log.last_reward_state)
+    if named_model(run_dir, "best") is None:
+        save_model(model, run_dir / f"best{suffix}", episode_log.episodes, episode_log.last_reward_state)
     return final
 
 

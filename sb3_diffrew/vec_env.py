@@ -139,9 +139,10 @@ class SB3HighwayVecEnv(SB3VecEnvWrapper):
     Reset options (``set_options``) reach the PettingZoo env (used to restore CR's estimate).
     """
 
-    def __init__(self, venv, n_slots: int) -> None:
+    def __init__(self, venv, n_slots: int, state_dim: int | None = None,
+                 episode_steps: int | None = None) -> None:
         super().__init__(venv)
-        self.n_slots = n_slots
+        self.n_slots, self.state_dim, self.episode_steps = n_slots, state_dim, episode_steps
         self._pending_seed: int | None = None
         self._pending_options: dict | None = None
         self._masks = np.ones((self.num_envs, 9), dtype=bool)
@@ -207,4 +208,5 @@ def make_vec_env(env_config: HighwayConfig, reward: str = "dr",
     markov = ss.pettingzoo_env_to_vec_env_v1(padded)
     # num_cpus = n_envs: one SUMO per process; the learner's process holds none.
     venv = ss.concat_vec_envs_v1(markov, n_envs, num_cpus=n_envs, base_class="gymnasium")
-    return SB3HighwayVecEnv(venv, env_config.n_slots)
+    base = padded.unwrapped
+    return SB3HighwayVecEnv(venv, env_config.n_slots, base.state_dim, env_config.episode_steps)
