@@ -85,12 +85,13 @@ def build_config(args: argparse.Namespace) -> RunConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args, parser = parse_args(argv)
     try:
         if args.resume is not None:
             run_dir = find_run_dir(args.resume)
             cfg = load_config(run_dir)
-            if "--episodes" in (argv if argv is not None else sys.argv[1:]):
+            if "--episodes" in argv:
                 cfg.episodes = args.episodes  # extend the budget of a resumed run
         else:
             cfg = build_config(args)
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))  # exit code 2, before anything starts
     run_dir.mkdir(parents=True, exist_ok=True)
-    record_command(run_dir)
+    record_command(run_dir, "train.py", argv)
     from sb3_diffrew.training import train
 
     try:

@@ -76,9 +76,9 @@ def load_config(run_dir: Path) -> RunConfig:
     return RunConfig.from_dict(yaml.safe_load(path.read_text()))
 
 
-def record_command(run_dir: Path) -> None:
+def record_command(run_dir: Path, script: str, argv: list[str]) -> None:
     with open(run_dir / "command.txt", "a") as fh:
-        fh.write(shlex.join([sys.executable, *sys.argv]) + "\n")
+        fh.write(shlex.join([sys.executable, script, *argv]) + "\n")
 
 
 MODEL_SUFFIXES = (".zip", ".safetensors")  # SB3 algorithms, QMIX

@@ -12,8 +12,11 @@ from typing import Any
 import numpy as np
 import supersuit as ss
 from pettingzoo.utils.wrappers import BaseParallelWrapper
-from supersuit.vector.multiproc_vec import decompress_info
+from supersuit.vector.concat_vec_env import ConcatVecEnv
+from supersuit.vector.constructors import call_wrap
+from supersuit.vector.multiproc_vec import ProcConcatVec, decompress_info
 from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+from supersuit.vector.vector_constructors import vec_env_args
 
 from envs.highway.config import HighwayConfig
 from envs.highway.highway import ONLY_KEEP_HOLD, HighwayEnv
@@ -206,7 +209,11 @@ def make_vec_env(env_config: HighwayConfig, reward: str = "dr",
         raise ValueError(f"n_envs={n_envs!r} must be >= 1")
     padded = make_padded_env(env_config, reward, reward_config or RewardConfig(), with_state)
     markov = ss.pettingzoo_env_to_vec_env_v1(padded)
-    # num_cpus = n_envs: one SUMO per process; the learner's process holds none.
-    venv = ss.concat_vec_envs_v1(markov, n_envs, num_cpus=n_envs, base_class="gymnasium")
+    # One worker process per copy, so the learner's process holds no SUMO (libsumo: one per
+    # process). concat_vec_envs_v1 (SuperSuit 3.11.0) keeps a single copy in-process, so the
+    # process-per-copy layout it builds for num_cpus > 1 is built here for every n_envs.
+    env_fns, obs_space, act_space = vec_env_args(markov, n_envs)
+    venv = ProcConcatVec([call_wrap(ConcatVecEnv, [fn]) for fn in env_fns], obs_space, act_space,
+                         n_envs * markov.num_envs, markov.metadata)
     base = padded.unwrapped
     return SB3HighwayVecEnv(venv, env_config.n_slots, base.state_dim, env_config.episode_steps)

@@ -1,0 +1,126 @@
+"""QMIX: monotonic mixing, masking of empty slots and illegal actions, the two-step matrix
+game, save/load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from safetensors.torch import load_file
+
+from matrix_game import greedy_return, make_vec
+from sb3_diffrew.qmix import QMIX, QMixer
+
+K, D, S, A = 4, 6, 10, 9
+
+
+def test_mixer_is_monotonic_in_every_agent_q():
+    th.manual_seed(0)
+    mixer = QMixer(K, S)
+    qs = th.randn(256, K, requires_grad=True)
+    q_tot = mixer(qs, th.randn(256, S))
+    (grad,) = th.autograd.grad(q_tot.sum(), qs)
+    assert (grad >= 0).all()
+
+
+def synthetic_batch(seed: int = 0, b: int = 3, t: int = 5) -> dict[str, th.Tensor]:
+    g = th.Generator().manual_seed(seed)
+    active = th.rand(b, t + 1, K, generator=g) > 0.4
+    avail = th.ones(b, t + 1, K, A, dtype=th.bool)
+    avail[..., 0] = False  # action 0 is never legal here
+    avail[~active] = False
+    avail[..., 4] |= ~active  # empty slots: keep/hold only
+    actions = th.randint(1, A, (b, t, K), generator=g)
+    actions[~active[:, :-1]] = 4
+    return {"obs": th.randn(b, t + 1, K, D, generator=g), "state": th.randn(b, t + 1, S, generator=g),
+            "avail": avail, "active": active, "actions": actions,
+            "reward": th.randn(b, t, generator=g), "terminated": th.zeros(b, t),
+            "filled": th.ones(b, t)}
+
+
+def small_qmix(**kwargs) -> QMIX:
+    dims = {"n_slots": K, "n_copies": 1, "obs_dim": D, "n_actions": A, "state_dim": S,
+            "episode_limit": 5}
+    return QMIX(None, dims=dims, seed=0, buffer_size=4, **kwargs)
+
+
+def test_empty_slot_observations_change_neither_q_tot_nor_the_loss():
+    model = small_qmix()
+    batch = synthetic_batch()
+    base = model.loss(batch).item()
+    changed = dict(batch)
+    obs = batch["obs"].clone()
+    obs[~batch["active"]] = 1e3 * th.randn_like(obs[~batch["active"]])
+    changed["obs"] = obs
+    assert model.loss(changed).item() == pytest.approx(base, rel=1e-6)
+
+
+def test_empty_slot_q_values_do_not_reach_the_mixer():
+    mixer = QMixer(K, S)
+    active = th.tensor([[True, False, True, False]])
+    qs, state = th.randn(1, K), th.randn(1, S)
+    other = qs.clone()
+    other[~active] = 1e4
+    assert th.allclose(mixer(qs * active, state), mixer(other * active, state))
+
+
+@pytest.mark.parametrize("double_q", [True, False])
+def test_target_max_never_picks_an_unavailable_action(double_q):
+    model = small_qmix(double_q=double_q)
+    batch = synthetic_batch(seed=1)
+    base = model.loss(batch).item()
+    with th.no_grad():  # make the illegal action 0 look best to both networks
+        model.agent.fc2.bias[0] += 1e4
+        model.target_agent.fc2.bias[0] += 1e4
+    assert model.loss(batch).item() == pytest.approx(base, rel=1e-5)
+
+
+def test_masked_actions_are_never_selected_greedy_or_exploring():
+    model = small_qmix(epsilon_start=1.0, epsilon_anneal_episodes=10**9)
+    rng = np.random.default_rng(0)
+    for deterministic in (True, False):
+        state = None
+        for _ in range(200):
+            masks = rng.random((K, A)) > 0.5
+            masks[:, 4] = True
+            actions, state = model.predict(rng.normal(size=(K, D)), state=state,
+                                           deterministic=deterministic, action_masks=masks)
+            assert masks[np.arange(K), actions].all()
+
+
+def test_qmix_solves_the_two_step_matrix_game():
+    venv = make_vec(copies=4)
+    model = QMIX(venv, seed=1, learning_rate=5e-3, gamma=0.99, batch_size=32, buffer_size=500,
+                 learning_starts_episodes=32, target_update_episodes=20,
+                 epsilon_anneal_episodes=800, epsilon_finish=0.05, hidden_dim=32,
+                 mixer_embed_dim=16, hypernet_dim=32, optimizer="adam")
+    model.learn(total_timesteps=2 * 2 * 1600)  # 2 steps x 2 agents x 1600 episodes
+    assert greedy_return(model) == 8.0
+
+
+def test_save_load_predict_gives_the_same_actions(tmp_path):
+    model = small_qmix()
+    path = tmp_path / "qmix.safetensors"
+    model.save(path)
+    weights = load_file(str(path))  # plain tensors, no pickled code
+    assert "agent.fc1.weight" in weights and "mixer.hyper_w1.0.weight" in weights
+    loaded = QMIX.load(path)
+    rng = np.random.default_rng(0)
+    s1 = s2 = None
+    for _ in range(20):
+        obs = rng.normal(size=(K, D))
+        a1, s1 = model.predict(obs, state=s1)
+        a2, s2 = loaded.predict(obs, state=s2)
+        assert (a1 == a2).all()
+
+
+def test_loading_a_file_of_another_shape_fails_clearly(tmp_path):
+    path = tmp_path / "q.safetensors"
+    small_qmix(hidden_dim=32).save(path)
+    other = tmp_path / "other.safetensors"
+    other.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a readable QMIX checkpoint"):
+        QMIX.load(other)
+    model = QMIX.load(path)
+    with pytest.raises(ValueError, match="n_slots"):
+        model.set_env(make_vec(copies=1))

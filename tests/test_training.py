@@ -1,0 +1,115 @@
+"""train.py / evaluate.py end to end on the real env, resume after a kill, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+import evaluate
+import train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--n-envs", "1", "--eval-episodes", "1", "--no-progress", "--set", "env.warmup_steps=50"]
+FAST = {"mappo": ["--set", "n_steps_episodes=1", "--set", "batch_size=64"],
+        "madqn": ["--set", "learning_starts_episodes=1"],
+        "qmix": ["--set", "batch_size=2", "--set", "learning_starts_episodes=2",
+                 "--set", "buffer_size=8"]}
+
+
+def run_train(tmp_path: Path, algo: str, reward: str, episodes: int = 3, extra=()) -> Path:
+    name = f"{algo}_{reward}"
+    argv = ["--algo", algo, "--reward", reward, "--episodes", str(episodes), "--run-dir",
+            str(tmp_path), "--run-name", name, "--checkpoint-every", "1", "--eval-every", "2",
+            "--penetration", "1.0", *TINY, *FAST[algo], *extra]
+    assert train.main(argv) == 0
+    return tmp_path / name
+
+
+@pytest.mark.parametrize("algo", ["mappo", "madqn", "qmix"])
+@pytest.mark.parametrize("reward", ["gr", "cr", "dr"])
+def test_train_then_evaluate_every_algo_and_reward(tmp_path, capsys, algo, reward):
+    run = run_train(tmp_path, algo, reward)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    assert cfg["algo"] == algo and cfg["reward"] == reward and cfg["env"]["penetration"] == 1.0
+    assert "train.py" in (run / "command.txt").read_text()
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert list((run / "checkpoints").glob("ep_*"))
+    progress = pd.read_csv(run / "progress.csv")
+    assert len(progress) >= 3 and progress["team_return"].notna().all()
+    capsys.readouterr()
+    assert evaluate.main([str(run), "--trials", "2", "--episodes", "1", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    for column in ("Avg. Speed", "Min. Gap", "LC. Freq.", "Succ. Rate"):
+        assert column in out
+    table = pd.read_csv(run / "eval" / "metrics.csv")
+    assert {"avg_speed_mean", "success_rate_std"} <= set(table.columns)
+    assert (run / "eval" / "metrics.md").exists()
+
+
+def test_resume_continues_steps_curve_and_cr_estimate(tmp_path):
+    run = run_train(tmp_path, "mappo", "cr", episodes=2)
+    before = pd.read_csv(run / "progress.csv")
+    side = json.loads(sorted((run / "checkpoints").glob("ep_*.json"))[-1].read_text())
+    assert side["reward_state"]["updates"] > 0
+    assert train.main(["--resume", str(run), "--episodes", "4", "--no-progress"]) == 0
+    after = pd.read_csv(run / "progress.csv")
+    assert len(after) > len(before)
+    assert list(after["episode"]) == list(range(1, len(after) + 1))
+    assert after["timesteps"].is_monotonic_increasing
+    assert after["timesteps"].iloc[len(before)] > before["timesteps"].iloc[-1]
+    assert (run / "command.txt").read_text().count("\n") == 2
+
+
+def test_killed_run_resumes_from_its_latest_checkpoint(tmp_path):
+    name = "killed"
+    cmd = [sys.executable, str(ROOT / "train.py"), "--episodes", "200", "--run-dir", str(tmp_path),
+           "--run-name", name, "--checkpoint-every", "2", "--eval-every", "0", *TINY,
+           *FAST["mappo"]]
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True)
+    run = tmp_path / name
+    deadline = time.time() + 120
+    while time.time() < deadline and not list((run / "checkpoints").glob("ep_*.json")):
+        time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = pd.read_csv(run / "progress.csv")
+    assert len(done) >= 2
+    assert train.main(["--resume", str(run), "--episodes", str(len(done) + 2), "--no-progress"]) == 0
+    after = pd.read_csv(run / "progress.csv")
+    assert len(after) > len(done)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--algo", "ppo"], ["--reward", "xr"], ["--penetration", "1.5"],
+    ["--resume", "no/such/run"], ["--set", "learning_rat=1"], ["--set", "env.n_slots=0"],
+])
+def test_bad_input_exits_with_code_2_before_anything_starts(tmp_path, argv):
+    with pytest.raises(SystemExit) as info:
+        train.main([*argv, "--run-dir", str(tmp_path)])
+    assert info.value.code == 2
+    assert not any(tmp_path.iterdir())
+
+
+def test_evaluate_reports_missing_corrupt_and_mismatched_checkpoints(tmp_path, capsys):
+    run = run_train(tmp_path, "mappo", "dr", episodes=2)
+    assert evaluate.main([str(tmp_path / "nothing"), "--no-progress"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    bad = run / "checkpoints" / "ep_9999999.zip"
+    bad.write_bytes(b"garbage")
+    assert evaluate.main([str(bad), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot load" in err and "ep_9999999.zip" in err
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["env"]["max_neighbours"] = 3
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert "shape" in capsys.readouterr().err
