@@ -86,6 +86,8 @@ class EpisodeLogger(BaseCallback):
         row.update({k: s["metrics"][k] for k in (*METRIC_NAMES, "collisions")})
         w, ep = self.writer, self.episodes
         w.add_scalar("charts/team_return", s["team_return"], ep)
+        # CR's return with the centering added back, comparable with GR (paper, Figure 3).
+        w.add_scalar("charts/base_return", s["team_return"] - s["components"].get("centering", 0.0), ep)
         for name, value in s["components"].items():
             w.add_scalar(f"charts/reward/{name}", value, ep)
         w.add_scalar("charts/occupied_share", s["occupied_share"], ep)

@@ -113,3 +113,11 @@ def test_evaluate_reports_missing_corrupt_and_mismatched_checkpoints(tmp_path, c
     (run / "config.yaml").write_text(yaml.safe_dump(cfg))
     assert evaluate.main([str(run), "--no-progress"]) == 2
     assert "shape" in capsys.readouterr().err
+
+
+def test_plot_draws_training_curves_png(tmp_path):
+    from sb3_diffrew.plot import plot_runs
+
+    runs = [run_train(tmp_path, "mappo", reward, episodes=2) for reward in ("gr", "dr")]
+    out = plot_runs(runs, tmp_path / "curves.png", smooth=1)
+    assert out.stat().st_size > 10_000

@@ -38,8 +38,15 @@ class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):
             active = np.arange(min(len(self.action_masks), 2))
         indices = np.random.permutation(active)
         batch_size = batch_size or len(indices)
-        for start in range(0, len(indices), batch_size):
-            yield self._get_samples(indices[start : start + batch_size])
+        starts = list(range(0, len(indices), batch_size))
+        # sb3-contrib 2.9's MaskablePPO normalises advantages without SB3's len > 1 guard: a
+        # one-sample minibatch gives std = NaN and NaN weights, so a lone remainder joins the
+        # previous minibatch.
+        if len(starts) > 1 and len(indices) - starts[-1] < 2:
+            starts.pop()
+        bounds = [*starts[1:], len(indices)]
+        for start, end in zip(starts, bounds):
+            yield self._get_samples(indices[start:end])
 
 
 class MAPPO(MaskablePPO):

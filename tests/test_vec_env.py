@@ -1,0 +1,116 @@
+"""The slot vector env: flags at episode ends and exits, masks reaching the algorithms,
+empty slots kept out of policy gradients and replay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.algos import build_model, default_hyperparams
+from sb3_diffrew.algos.mappo import active_rows
+from sb3_diffrew.vec_env import make_vec_env
+
+CFG = HighwayConfig(penetration=1.0, warmup_steps=100)
+
+
+@pytest.fixture
+def venv():
+    env = make_vec_env(CFG, "dr", n_envs=1)
+    env.seed(0)
+    yield env
+    env.close()
+
+
+def random_legal(masks, rng):
+    return np.array([rng.choice(np.flatnonzero(m)) for m in masks])
+
+
+def test_truncation_at_episode_end_and_termination_at_exit(venv):
+    rng = np.random.default_rng(0)
+    venv.reset()
+    exits = 0
+    for t in range(1, CFG.episode_steps + 1):
+        _, _, dones, infos = venv.step(random_legal(venv.action_masks(), rng))
+        truncated = np.array([i["TimeLimit.truncated"] for i in infos])
+        if t < CFG.episode_steps:
+            assert not truncated.any()  # a vehicle leaving is a terminal step, not a time limit
+            exits += int(dones.sum())
+            for i in np.flatnonzero(dones):
+                assert "exit" in infos[i]
+        else:
+            assert dones.all()
+            assert truncated[[("exit" not in i) for i in infos]].all()
+            assert all("terminal_observation" in i for i in infos)
+            assert "episode_metrics" in infos[0]
+    assert exits > 0
+
+
+class LegalActionChecker(VecEnvWrapper):
+    """Fails the run if an action that the masks forbid is ever sent to the env."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self.n_slots, self.checked = venv.n_slots, 0
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_async(self, actions):
+        masks = self.venv.action_masks()
+        assert masks[np.arange(len(actions)), actions].all(), "a masked action was taken"
+        self.checked += len(actions)
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        return self.venv.step_wait()
+
+    def has_attr(self, name):
+        return self.venv.has_attr(name)
+
+    def env_method(self, name, *args, indices=None, **kwargs):
+        return self.venv.env_method(name, *args, indices=indices, **kwargs)
+
+
+@pytest.mark.parametrize("algo", ["mappo", "madqn"])
+def test_masks_reach_the_algorithm_and_empty_slots_do_not_train(venv, algo):
+    hp = default_hyperparams(algo)
+    if algo == "mappo":
+        hp.update(n_steps_episodes=1, batch_size=64, n_epochs=1)
+    else:
+        hp.update(learning_starts_episodes=0.5, exploration_fraction=0.1)
+    checked = LegalActionChecker(venv)
+    model = build_model(algo, checked, hp, CFG.episode_steps, CFG.n_slots, seed=0, device="cpu")
+    model.learn(total_timesteps=2 * CFG.episode_steps * CFG.n_slots)
+    assert checked.checked > 0
+    if algo == "mappo":
+        buf = model.rollout_buffer
+        batches = list(buf.get(64))
+        samples = sum(len(b.actions) for b in batches)
+        masks = np.concatenate([b.action_masks.numpy() for b in batches])
+        assert active_rows(masks).all()  # only occupied slots reach the policy update
+        assert 0 < samples < buf.buffer_size * buf.n_envs
+        assert 0 < buf.active_share < 1
+    else:
+        rb = model.replay_buffer
+        n = rb.size()
+        assert n == model.stored_transitions
+        assert 0 < n < model.num_timesteps  # far fewer than all slot-steps
+        assert np.abs(rb.observations[:n, 0]).sum(axis=1).min() > 0  # no all-zero empty slots
+
+
+def test_no_one_sample_minibatch_reaches_maskable_ppo():
+    # sb3-contrib's MaskablePPO turns a one-sample minibatch into NaN advantages.
+    import torch as th
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.mappo import ActiveSlotRolloutBuffer
+
+    buf = ActiveSlotRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
+    for _ in range(5):  # 10 occupied samples; batches of 3 would leave a lone remainder
+        buf.add(np.zeros((2, 3)), np.zeros((2, 1)), np.zeros(2), np.zeros(2, bool),
+                th.zeros(2), th.zeros(2), action_masks=np.ones((2, 9), bool))
+    buf.compute_returns_and_advantage(th.zeros(2), np.zeros(2, bool))
+    sizes = [len(b.actions) for b in buf.get(3)]
+    assert sum(sizes) == 10 and min(sizes) >= 2
