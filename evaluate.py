@@ -21,10 +21,20 @@ from rich.table import Table
 from sb3_diffrew.evaluation import CheckpointError, evaluate_run, table_frame
 
 
+def latest_run(root: Path) -> Path:
+    runs = sorted((p for p in root.glob("*") if (p / "config.yaml").exists()),
+                  key=lambda p: (p / "config.yaml").stat().st_mtime)
+    if not runs:
+        print(f"error: no run folder in {root}/ (train one with python train.py)", file=sys.stderr)
+        raise SystemExit(2)
+    return runs[-1]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_OR_CHECKPOINT")
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_OR_CHECKPOINT",
+                   help="run folders or checkpoint files; 'latest' is the newest run in runs/")
     p.add_argument("--trials", type=int, default=3, help="independent trials (seeds)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per trial (paper: 1000)")
     p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
@@ -40,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = {k: v for k, v in (("penetration", args.penetration),
                                    ("flow_per_lane", args.flow_per_lane)) if v is not None}
     rows = []
+    args.runs = [latest_run(Path("runs")) if str(r) == "latest" else r for r in args.runs]
     for target in args.runs:
         try:
             rows.append(evaluate_run(target, args.trials, args.episodes, args.seed, overrides,

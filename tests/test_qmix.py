@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from matrix_game import greedy_return, make_vec
 from safetensors.torch import load_file
 
-from matrix_game import greedy_return, make_vec
 from sb3_diffrew.qmix import QMIX, QMixer
 
 K, D, S, A = 4, 6, 10, 9

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from safetensors.torch import load_file, save_file
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 
 from .buffer import EpisodeBuffer
@@ -133,8 +133,8 @@ class QMIX:
     # --- SB3-like plumbing ---------------------------------------------------------------
     @property
     def logger(self) -> Logger:
-        if self._logger is None:
-            self._logger = configure(None, ["stdout"])
+        if self._logger is None:  # silent until train.py (or the user) sets one
+            self._logger = Logger(folder=None, output_formats=[])
         return self._logger
 
     def set_logger(self, logger: Logger) -> None:
@@ -230,7 +230,10 @@ class QMIX:
                 ep["reward"].append(float(rewards[rows][active][0]) if active.any() else 0.0)
                 self._append_inputs(ep, new_obs, infos, new_masks, c)
                 if dones[rows].all():
-                    truncated = any(infos[i].get("TimeLimit.truncated", False) for i in range(c * k, (c + 1) * k))
+                    # The team's episode ends when every slot is done; it bootstraps (a time
+                    # limit) unless every slot truly terminated.
+                    truncated = any(infos[i].get("TimeLimit.truncated", False)
+                                    for i in range(c * k, (c + 1) * k))
                     ep["terminated"] = [0.0] * (len(ep["reward"]) - 1) + [0.0 if truncated else 1.0]
                     self._finish_episode(ep)
                     episodes[c] = self._new_episode(new_obs, infos, new_masks, c)
