@@ -22,7 +22,7 @@ from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams
 from sb3_diffrew.rewards import REWARDS, RewardConfig
 from sb3_diffrew.run import RunConfig, default_run_name, find_run_dir, load_config, record_command
 
-DEFAULT_EPISODES = 300  # about 10 minutes of MAPPO on 2 cores (see README)
+DEFAULT_EPISODES = 1000  # about 10 minutes of MAPPO on 2 cores (see README)
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argparse.ArgumentParser]:

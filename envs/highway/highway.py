@@ -89,8 +89,7 @@ class HighwayEnv(ParallelEnv):
         self._used = set(live)
         self.agents = [self.possible_agents[k] for k in live]
         obs, masks = self._observe(live)
-        self.step_record = self._make_record([], np.zeros(0, np.int64), np.zeros(0, np.int64),
-                                             ([], [], []), {}, 0)
+        self.step_record = self._make_record([], [], [], ([], [], []), {}, 0)
         names = self.agents
         return ({a: obs[i] for i, a in enumerate(names)},
                 {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live, strict=False))})
@@ -108,7 +107,7 @@ class HighwayEnv(ParallelEnv):
             exits, collided = self._collect()
         except _sumo_errors() as err:
             self._recover(err)
-            lane_cmd = np.zeros(len(acting), dtype=np.int64)
+            lane_cmd = [0] * len(acting)
             exits, collided, _restarted = {k: "" for k in acting}, 0, True
         self.episode_step += 1
         truncate_all = self.episode_step >= self.config.episode_steps
@@ -236,8 +235,8 @@ class HighwayEnv(ParallelEnv):
         self._start(self._seed + self.stats["sumo_restarts"], used=self._used)
 
     # --- per-step bookkeeping ----------------------------------------------------------
-    def _validated_actions(self, actions: dict[str, Any], acting: np.ndarray) -> np.ndarray:
-        acts = np.full(len(acting), KEEP_HOLD, dtype=np.int64)
+    def _validated_actions(self, actions: dict[str, Any], acting: list[int]) -> list[int]:
+        acts = [KEEP_HOLD] * len(acting)
         index = {k: i for i, k in enumerate(acting)}
         for agent, a in actions.items():
             if agent not in self.agent_name_mapping:
@@ -250,12 +249,12 @@ class HighwayEnv(ParallelEnv):
                 acts[i] = a_int
         return acts
 
-    def _apply_actions(self, acting: list[int], acts: np.ndarray) -> np.ndarray:
+    def _apply_actions(self, acting: list[int], acts: list[int]) -> list[int]:
         """Eq. 5 speed and Eq. 7 lane commands; returns the lane change done (-1, 0, +1)."""
         cfg, veh = self.config, self._sumo.vehicle
         dv, vmax, top = cfg.acc_step * cfg.step_length, cfg.speed_limit, cfg.n_lanes - 1
         lane_cmd = []
-        for k, a in zip(acting, acts.tolist(), strict=False):
+        for k, a in zip(acting, acts):
             vid, lane = self._slot_vid[k], self._lane[k]
             veh.setSpeed(vid, min(max(self._v[k] + (a % 3 - 1) * dv, 0.0), vmax))
             target = lane + a // 3 - 1
@@ -264,7 +263,7 @@ class HighwayEnv(ParallelEnv):
             else:
                 veh.changeLane(vid, target, cfg.step_length)
                 lane_cmd.append(target - lane)
-        return np.array(lane_cmd, dtype=np.int64)
+        return lane_cmd
 
     def _register_departures(self, claim: bool) -> None:
         veh = self._sumo.vehicle
@@ -392,24 +391,24 @@ class HighwayEnv(ParallelEnv):
 
     def _make_record(self, acting, acts, lane_cmd, prev, exits, n_collided) -> dict[str, Any]:
         """The documented record of the last step (see the module docstring of highway_v0)."""
-        road = self._road
+        road, m = self._road, len(acting)
+        # One array for all per-slot columns: a numpy call per column costs more than the data.
+        cols = np.array([
+            prev[0], prev[2], [self._x[k] for k in acting], [self._v[k] for k in acting],
+            [self._gap[k] for k in acting], prev[1], [self._goal[k] for k in acting],
+            [self._lane[k] for k in acting], acts, lane_cmd, acting,
+        ], dtype=np.float64).reshape(11, m)
+        x_prev, v_prev, x, v, gap = cols[:5]
+        lane_prev, goal, lane, action, lane_change_cmd, slots = cols[5:].astype(np.int64)
         exit_codes = np.array([exits.get(k, "") for k in acting], dtype=object)
-        x_prev, v_prev, x, v, gap = np.array(
-            [prev[0], prev[2], [self._x[k] for k in acting], [self._v[k] for k in acting],
-             [self._gap[k] for k in acting]], dtype=np.float64).reshape(5, len(acting))
-        lane_prev, goal, lane = np.array(
-            [prev[1], [self._goal[k] for k in acting], [self._lane[k] for k in acting]],
-            dtype=np.int64).reshape(3, len(acting))
         if exits:
             gap[exit_codes != ""] = np.nan
         return {
-            "episode_step": self.episode_step,
-            "slots": np.array(acting, dtype=np.int64), "goal": goal, "action": acts,
-            "x_prev": x_prev, "lane_prev": lane_prev, "v_prev": v_prev,
-            "x": x, "lane": lane, "v": v,
-            "lane_change_cmd": lane_cmd, "lane_change": lane - lane_prev,
+            "episode_step": self.episode_step, "slots": slots, "goal": goal, "action": action,
+            "x_prev": x_prev, "lane_prev": lane_prev, "v_prev": v_prev, "x": x, "lane": lane,
+            "v": v, "lane_change_cmd": lane_change_cmd, "lane_change": lane - lane_prev,
             "in_target": self._in_target[goal, lane], "gap": gap, "exit": exit_codes,
-            "n_collided": n_collided, "road_v": np.array(road["v"]),
+            "n_collided": n_collided, "road_v": np.array(road["v"], dtype=np.float64),
             "road_cav": np.array(road["cav"], dtype=bool), "n_road": len(road["v"]),
         }
 
