@@ -124,3 +124,27 @@ def test_loading_a_file_of_another_shape_fails_clearly(tmp_path):
     model = QMIX.load(path)
     with pytest.raises(ValueError, match="n_slots"):
         model.set_env(make_vec(copies=1))
+
+
+def test_td_lambda_one_gives_the_bootstrapped_monte_carlo_return():
+    model = small_qmix(td_lambda=1.0, gamma=0.5)
+    reward = th.tensor([[1.0, 2.0, 4.0]])
+    next_tot = th.tensor([[10.0, 20.0, 8.0]])
+    out = model._targets(reward, th.zeros(1, 3), th.ones(1, 3), next_tot)
+    # G2 = 4 + 0.5*8 = 8; G1 = 2 + 0.5*8 = 6; G0 = 1 + 0.5*6 = 4
+    assert out.tolist() == [[4.0, 6.0, 8.0]]
+    one_step = small_qmix(td_lambda=0.0, gamma=0.5)._targets(reward, th.zeros(1, 3), th.ones(1, 3), next_tot)
+    assert one_step.tolist() == [[6.0, 12.0, 8.0]]
+
+
+def test_same_seed_gives_the_same_learning_curve_on_cpu():
+    def losses(seed):
+        venv = make_vec(copies=2)
+        model = QMIX(venv, seed=seed, batch_size=8, learning_starts_episodes=8, buffer_size=50,
+                     hidden_dim=16, mixer_embed_dim=8, hypernet_dim=16)
+        model.learn(total_timesteps=2 * 2 * 60)
+        return [p.detach().clone() for p in model.params]
+
+    a, b, c = losses(3), losses(3), losses(4)
+    assert all(th.equal(x, y) for x, y in zip(a, b))
+    assert not all(th.equal(x, y) for x, y in zip(a, c))

@@ -121,3 +121,15 @@ def test_plot_draws_training_curves_png(tmp_path):
     runs = [run_train(tmp_path, "mappo", reward, episodes=2) for reward in ("gr", "dr")]
     out = plot_runs(runs, tmp_path / "curves.png", smooth=1)
     assert out.stat().st_size > 10_000
+
+
+def test_same_seed_same_training_curve_and_gif(tmp_path):
+    a = run_train(tmp_path / "a", "mappo", "dr", episodes=2)
+    b = run_train(tmp_path / "b", "mappo", "dr", episodes=2)
+    cols = ["team_return", "avg_speed", "success_rate"]
+    pd.testing.assert_frame_equal(pd.read_csv(a / "progress.csv")[cols],
+                                  pd.read_csv(b / "progress.csv")[cols])
+    gif = tmp_path / "drive.gif"
+    assert evaluate.main([str(a), "--trials", "1", "--episodes", "1", "--gif", str(gif),
+                          "--no-progress"]) == 0
+    assert gif.stat().st_size > 1000
