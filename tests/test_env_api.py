@@ -97,8 +97,9 @@ def test_action_outside_the_space_raises(make_env):
     env.reset(seed=4)
     while not env.agents:
         env.step({})
-    with pytest.raises(ValueError, match="Discrete"):
-        env.step({env.agents[0]: 9})
+    for bad in (9, -1, 2.5, "left"):
+        with pytest.raises(ValueError, match="Discrete"):
+            env.step({env.agents[0]: bad})
 
 
 def test_sumo_closed_under_the_env_is_restarted_with_one_warning(make_env):

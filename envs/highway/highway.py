@@ -195,9 +195,10 @@ class HighwayEnv(ParallelEnv):
         return state
 
     # --- simulation lifecycle --------------------------------------------------------------
-    def _start(self, seed: int, used: set[int] | None = None) -> None:
+    def _start(self, seed: int, used: set[int] | None = None, keep_stats: bool = False) -> None:
         """(Re)start SUMO with ``seed``, warm up, and claim the CAVs on the road into slots
-        other than ``used`` (the slots already used in the running episode)."""
+        other than ``used`` (the slots already used in the running episode). ``stats`` count
+        from zero for a new simulation, and go on (lost vehicles counted) after a failure."""
         self.close()
         cfg = self.config
         self._seed = seed
@@ -215,6 +216,8 @@ class HighwayEnv(ParallelEnv):
         self._last_obs = np.zeros((k, self.obs_dim), dtype=np.float32)
         self._used: set[int] = set(used or ())
         self._added = 0
+        if not keep_stats:
+            self.stats = {}
         for name in ("inserted", "cav_inserted", "cav_uncontrolled", "arrived", "collided",
                      "stalled", "cav_released", "sumo_restarts", "lost_in_restart",
                      *(f"cav_{e}" for e in EXITS)):
@@ -232,7 +235,7 @@ class HighwayEnv(ParallelEnv):
             self._restart_warned = True
         self.stats["sumo_restarts"] += 1
         self.stats["lost_in_restart"] += len(self._vinfo)
-        self._start(self._seed + self.stats["sumo_restarts"], used=self._used)
+        self._start(self._seed + self.stats["sumo_restarts"], used=self._used, keep_stats=True)
 
     # --- per-step bookkeeping ----------------------------------------------------------
     def _validated_actions(self, actions: dict[str, Any], acting: list[int]) -> list[int]:
@@ -241,7 +244,10 @@ class HighwayEnv(ParallelEnv):
         for agent, a in actions.items():
             if agent not in self.agent_name_mapping:
                 raise ValueError(f"unknown agent {agent!r}: allowed are {self.possible_agents}")
-            a_int = int(a)
+            try:
+                a_int = int(a)
+            except (TypeError, ValueError):
+                a_int = -1
             if a_int != a or not 0 <= a_int < 9:
                 raise ValueError(f"action {a!r} for {agent} is outside Discrete(9): allowed is 0..8")
             i = index.get(self.agent_name_mapping[agent])
