@@ -18,7 +18,7 @@ from typing import Any
 import yaml
 
 from envs.highway.config import HighwayConfig
-from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams
+from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams, default_hyperparams
 from sb3_diffrew.rewards import REWARDS, RewardConfig
 from sb3_diffrew.run import RunConfig, default_run_name, find_run_dir, load_config, record_command
 
@@ -72,16 +72,18 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     """The resolved run configuration; raises ValueError on any bad value."""
     overrides = parse_overrides(args.set)
     env = {"penetration": args.penetration, "flow_per_lane": args.flow_per_lane, **overrides["env"]}
-    HighwayConfig.from_dict(env)  # validates
-    RewardConfig.from_dict(overrides["reward_config"])
+    # Resolved: every field with its value, defaults included, so config.yaml says it all.
+    env = HighwayConfig.from_dict(env).to_dict()
+    reward_config = RewardConfig.from_dict(overrides["reward_config"]).to_dict()
     check_hyperparams(args.algo, overrides["hyperparams"])
+    hyperparams = {**default_hyperparams(args.algo), **overrides["hyperparams"]}
     for name in ("episodes", "n_envs"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
     return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=args.episodes,
                      n_envs=args.n_envs, device=args.device, checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, env=env,
-                     reward_config=overrides["reward_config"], hyperparams=overrides["hyperparams"])
+                     reward_config=reward_config, hyperparams=hyperparams)
 
 
 def main(argv: list[str] | None = None) -> int:
