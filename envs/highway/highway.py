@@ -63,6 +63,7 @@ class HighwayEnv(ParallelEnv):
             cfg.cav_length, cfg.max_neighbours,
             cfg.lane_change_min_gap if cfg.mask_unsafe_lane_changes else None)
         self._exit_of_lane = [self._exit_for(lane) for lane in range(cfg.n_lanes)]
+        self._zero_obs = np.zeros(self.obs_dim, dtype=np.float32)
         self._sumo: Any = None
         self._restart_warned = False
         self.stats: dict[str, int] = {}
@@ -99,6 +100,7 @@ class HighwayEnv(ParallelEnv):
             raise RuntimeError("step() called before reset(): call reset() first")
         acting = self._live_slots()
         acts = self._validated_actions(actions, acting)
+        last_rows = self._last_rows  # a slot whose vehicle leaves keeps its last observation
         prev = ([self._x[k] for k in acting], [self._lane[k] for k in acting],
                 [self._v[k] for k in acting])
         try:
@@ -118,7 +120,7 @@ class HighwayEnv(ParallelEnv):
         for k in acting:
             agent, i = self.possible_agents[k], row_of.get(k)
             outcome = exits.get(k)
-            observations[agent] = obs[i] if i is not None else self._last_obs[k]
+            observations[agent] = obs[i] if i is not None else last_rows.get(k, self._zero_obs)
             rewards[agent] = 0.0
             terms[agent] = bool(outcome)  # a restart ends slots by truncation, outcome ""
             truncs[agent] = truncate_all or outcome == ""
@@ -143,7 +145,8 @@ class HighwayEnv(ParallelEnv):
         per_slot = np.zeros((cfg.n_slots, 1 + ob.N_OWN), dtype=np.float32)
         live = self._live_slots()
         per_slot[live, 0] = 1.0
-        per_slot[live, 1:] = self._last_obs[live, : ob.N_OWN]
+        if live:
+            per_slot[live, 1:] = np.stack([self._last_rows[k][: ob.N_OWN] for k in live])
         road = self._road
         lane_counts = np.bincount(road["lane"], minlength=cfg.n_lanes)[: cfg.n_lanes]
         mean_v = sum(road["v"]) / len(road["v"]) / cfg.speed_limit if road["v"] else 0.0
@@ -213,7 +216,7 @@ class HighwayEnv(ParallelEnv):
         self._x, self._v, self._gap = [0.0] * k, [0.0] * k, [cfg.d_max] * k
         self._lane, self._goal, self._route_lane = [0] * k, [0] * k, [-1] * k
         self._standing = [0.0] * k
-        self._last_obs = np.zeros((k, self.obs_dim), dtype=np.float32)
+        self._last_rows: dict[int, np.ndarray] = {}  # slot -> its latest observation row
         self._used: set[int] = set(used or ())
         self._added = 0
         if not keep_stats:
@@ -360,19 +363,19 @@ class HighwayEnv(ParallelEnv):
         return exits, len(colliding)
 
     def _read_road(self, results: dict) -> dict[str, list]:
-        road: dict[str, list] = {"ids": [], "x": [], "lane": [], "v": [], "cav": [], "goal": []}
+        """Vehicles on the controlled road, as parallel lists (ids, x, lane, v, cav, goal)."""
+        on_road = [(vid, r) for vid, r in results.items() if r[VAR_ROAD_ID] == ROAD]
+        info = self._vinfo
         unknown = (False, 0)
-        for vid, r in results.items():
-            if r[VAR_ROAD_ID] != ROAD:
-                continue
-            is_cav, goal = self._vinfo.get(vid, unknown)
-            road["ids"].append(vid)
-            road["x"].append(r[VAR_LANEPOSITION])
-            road["lane"].append(r[VAR_LANE_INDEX])
-            road["v"].append(r[VAR_SPEED])
-            road["cav"].append(is_cav)
-            road["goal"].append(goal)
-        return road
+        kinds = [info.get(vid, unknown) for vid, _ in on_road]
+        return {
+            "ids": [vid for vid, _ in on_road],
+            "x": [r[VAR_LANEPOSITION] for _, r in on_road],
+            "lane": [r[VAR_LANE_INDEX] for _, r in on_road],
+            "v": [r[VAR_SPEED] for _, r in on_road],
+            "cav": [c for c, _ in kinds],
+            "goal": [g for _, g in kinds],
+        }
 
     def _observe(self, live: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Observations (M, obs_dim) and action masks (M, 9) of the CAVs in slots ``live``."""
@@ -383,7 +386,7 @@ class HighwayEnv(ParallelEnv):
                                         road["lane"], road["v"], road["cav"], road["goal"],
                                         self._obs_params)
         if live:
-            self._last_obs[live] = obs
+            self._last_rows = dict(zip(live, obs))
             for k, front in zip(live, fronts, strict=False):
                 self._gap[k] = front
         return obs, masks
