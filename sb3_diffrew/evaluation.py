@@ -39,16 +39,19 @@ def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
     return run_dir, latest
 
 
-def load_checked_model(cfg: RunConfig, path: Path, env_obs_dim: int, n_slots: int):
+def load_checked_model(cfg: RunConfig, path: Path, env_obs_dim: int, n_slots: int,
+                       state_dim: int = 0):
     try:
         model = algo_class(cfg.algo).load(path, device="cpu")
     except Exception as err:  # noqa: BLE001 - any failure to read is reported the same way
         raise CheckpointError(f"cannot load {cfg.algo} checkpoint {path}: {err}") from err
     shape = tuple(model.observation_space.shape)
-    if shape != (env_obs_dim,):
+    central = bool(cfg.hyperparams.get("central_critic"))
+    expected = env_obs_dim + (state_dim if central else 0)
+    if shape != (expected,):
         raise CheckpointError(
             f"{path} was trained for observations of shape {shape}, but this env configuration "
-            f"gives ({env_obs_dim},): check max_neighbours and the env settings")
+            f"gives ({expected},): check max_neighbours, n_slots and the env settings")
     trained_slots = getattr(model, "n_slots", n_slots)
     if trained_slots != n_slots:
         raise CheckpointError(f"{path} was trained with n_slots={trained_slots}, the env has {n_slots}")
@@ -64,11 +67,15 @@ class TrialResult:
 def run_trial(model, env, seed: int, episodes: int, frames: list | None = None,
               max_frames: int = 0, progress: tqdm | None = None) -> TrialResult:
     agents = env.possible_agents
+    # A central-critic policy reads [own observation, global state] (the actor uses the first).
+    with_state = model.observation_space.shape[0] > env.unwrapped.obs_dim
     obs, infos = env.reset(seed=seed)
     acc, returns = MetricsAccumulator(env.unwrapped.config.step_length), []
     state, starts = None, np.ones(len(agents), dtype=bool)
     while len(returns) < episodes:
         batch = np.stack([obs[a] for a in agents])
+        if with_state:
+            batch = np.concatenate([batch, np.repeat(env.state()[None], len(agents), 0)], axis=1)
         masks = np.stack([infos[a]["action_mask"] for a in agents])
         actions, state = model.predict(batch, state=state, episode_start=starts,
                                        deterministic=True, action_masks=masks)
@@ -98,7 +105,8 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     elif gif is not None:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     env = make_padded_env(env_cfg, cfg.reward, cfg.reward_cfg)
-    model = load_checked_model(cfg, path, env.unwrapped.obs_dim, env_cfg.n_slots)
+    model = load_checked_model(cfg, path, env.unwrapped.obs_dim, env_cfg.n_slots,
+                               env.unwrapped.state_dim)
     results, frames = [], ([] if gif is not None else None)
     bar = tqdm(total=trials * episodes, unit="ep", desc=f"evaluating {run_dir.name}",
                disable=not show_progress)

@@ -9,7 +9,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from .algos import algo_class, build_model, default_hyperparams
+from .algos import algo_class, build_model, default_hyperparams, needs_state
 from .callbacks import (
     CheckpointSaver,
     EpisodeLogger,
@@ -50,12 +50,11 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
           save_replay: bool = False) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path."""
     run_dir = Path(run_dir)
-    env_cfg, reward_cfg = cfg.env_config, cfg.reward_cfg
+    env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    with_state = cfg.algo == "qmix"
     steps_per_episode = env_cfg.episode_steps * env_cfg.n_slots
-    venv = make_vec_env(env_cfg, cfg.reward, reward_cfg, cfg.n_envs, with_state=with_state)
+    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
     start_episode = 0
     if resume:
         ckpt = latest_checkpoint(run_dir)
@@ -83,7 +82,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
     saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
                             save_replay=cfg.algo == "madqn" or save_replay)
     evaluator = GreedyEvaluator(
-        run_dir, lambda: _eval_env(cfg, with_state), cfg.eval_every, cfg.eval_episodes, episode_log)
+        run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every, cfg.eval_episodes, episode_log)
     remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
     previous = signal.signal(signal.SIGTERM, _raise_terminate)
     try:
@@ -108,8 +107,19 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
     return final
 
 
-def _eval_env(cfg: RunConfig, with_state: bool):
+def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int):
+    """The run's VecEnv, with the global state appended for a central critic."""
+    venv = make_vec_env(env_cfg, cfg.reward, cfg.reward_cfg, n_envs,
+                        with_state=needs_state(cfg.algo, hp))
+    if cfg.algo == "mappo" and hp.get("central_critic"):
+        from .algos.central_critic import StateAugmentedVecEnv
+
+        venv = StateAugmentedVecEnv(venv)
+    return venv
+
+
+def _eval_env(cfg: RunConfig, hp: dict[str, Any]):
     env_cfg = cfg.env_config.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
-    venv = make_vec_env(env_cfg, cfg.reward, cfg.reward_cfg, 1, with_state=with_state)
+    venv = make_training_env(cfg, hp, env_cfg, 1)
     venv.seed(cfg.seed + EVAL_SEED_OFFSET)
     return venv

@@ -133,3 +133,9 @@ def test_same_seed_same_training_curve_and_gif(tmp_path):
     assert evaluate.main([str(a), "--trials", "1", "--episodes", "1", "--gif", str(gif),
                           "--no-progress"]) == 0
     assert gif.stat().st_size > 1000
+
+
+def test_mappo_with_central_critic_trains_and_evaluates(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=2, extra=["--set", "central_critic=true"])
+    assert yaml.safe_load((run / "config.yaml").read_text())["hyperparams"]["central_critic"]
+    assert evaluate.main([str(run), "--trials", "1", "--episodes", "1", "--no-progress"]) == 0

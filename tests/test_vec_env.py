@@ -114,3 +114,20 @@ def test_no_one_sample_minibatch_reaches_maskable_ppo():
     buf.compute_returns_and_advantage(th.zeros(2), np.zeros(2, bool))
     sizes = [len(b.actions) for b in buf.get(3)]
     assert sum(sizes) == 10 and min(sizes) >= 2
+
+
+def test_central_critic_actor_ignores_the_state_and_critic_reads_it():
+    import torch as th
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.central_critic import CentralCriticPolicy
+
+    obs_dim, state_dim = 5, 7
+    policy = CentralCriticPolicy(spaces.Box(-1, 1, (obs_dim + state_dim,)), spaces.Discrete(9),
+                                 lambda _: 1e-3, net_arch=[16, 16], actor_dim=obs_dim)
+    x = th.randn(4, obs_dim + state_dim)
+    y = x.clone()
+    y[:, obs_dim:] += 5.0  # another global state, same own observations
+    logits = [policy.get_distribution(v).distribution.logits for v in (x, y)]
+    assert th.allclose(*logits)
+    assert not th.allclose(policy.predict_values(x), policy.predict_values(y))

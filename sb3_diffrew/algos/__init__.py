@@ -28,6 +28,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "vf_coef": 0.5,
         "max_grad_norm": 10.0,
         "net_arch": [64, 64],
+        "central_critic": False,  # True: the critic also sees the global state (MAPPO proper)
     },
     "madqn": {
         "learning_rate": 3e-4,        # Table 2 (RMSprop)
@@ -69,13 +70,18 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_slots
     if algo == "mappo":
         from .mappo import MAPPO
 
+        policy: Any = "MlpPolicy"
+        policy_kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
+        if hp.get("central_critic"):
+            from .central_critic import CentralCriticPolicy
+
+            policy, policy_kwargs["actor_dim"] = CentralCriticPolicy, venv.actor_dim
         return MAPPO(
-            "MlpPolicy", venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
+            policy, venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
             n_steps=int(hp["n_steps_episodes"] * episode_steps), batch_size=hp["batch_size"],
             n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
             ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
-            policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
-            seed=seed, device=device, verbose=0)
+            policy_kwargs=policy_kwargs, seed=seed, device=device, verbose=0)
     if algo == "madqn":
         from .madqn import MADQN
 
@@ -96,6 +102,11 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_slots
 
         return QMIX(venv, seed=seed, device=device, **hp)
     raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
+
+
+def needs_state(algo: str, hp: dict[str, Any]) -> bool:
+    """Whether the algorithm reads the global state (QMIX's mixer, MAPPO's central critic)."""
+    return algo == "qmix" or (algo == "mappo" and bool(hp.get("central_critic")))
 
 
 def algo_class(algo: str):

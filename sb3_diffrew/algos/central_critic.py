@@ -1,0 +1,95 @@
+"""A centralised critic for MAPPO: the actor sees its own observation, the critic that
+observation and the global state (Yu et al.'s MAPPO; the default MAPPO here is decentralised).
+
+The vector env appends each env copy's global state to every slot's observation; the policy
+splits the input again: the actor reads the first ``actor_dim`` values, the critic all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+from stable_baselines3.common.vec_env import VecEnvWrapper
+from torch import nn
+
+
+def _mlp(in_dim: int, arch: list[int], activation: type[nn.Module]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in arch:
+        layers += [nn.Linear(in_dim, width), activation()]
+        in_dim = width
+    return nn.Sequential(*layers)
+
+
+class SplitMlpExtractor(nn.Module):
+    """Actor MLP on the first ``actor_dim`` features, critic MLP on all of them."""
+
+    def __init__(self, actor_dim: int, critic_dim: int, net_arch, activation_fn, device) -> None:
+        super().__init__()
+        pi_arch = net_arch.get("pi", []) if isinstance(net_arch, dict) else list(net_arch)
+        vf_arch = net_arch.get("vf", []) if isinstance(net_arch, dict) else list(net_arch)
+        self.actor_dim = actor_dim
+        self.policy_net = _mlp(actor_dim, pi_arch, activation_fn).to(device)
+        self.value_net = _mlp(critic_dim, vf_arch, activation_fn).to(device)
+        self.latent_dim_pi = pi_arch[-1] if pi_arch else actor_dim
+        self.latent_dim_vf = vf_arch[-1] if vf_arch else critic_dim
+
+    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: th.Tensor) -> th.Tensor:
+        return self.policy_net(features[..., : self.actor_dim])
+
+    def forward_critic(self, features: th.Tensor) -> th.Tensor:
+        return self.value_net(features)
+
+
+class CentralCriticPolicy(MaskableActorCriticPolicy):
+    """MaskablePPO's policy with the actor/critic input split of :class:`SplitMlpExtractor`."""
+
+    def __init__(self, *args, actor_dim: int, **kwargs) -> None:
+        self.actor_dim = actor_dim
+        super().__init__(*args, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        self.mlp_extractor = SplitMlpExtractor(self.actor_dim, self.features_dim, self.net_arch,
+                                               self.activation_fn, self.device)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data["actor_dim"] = self.actor_dim
+        return data
+
+
+class StateAugmentedVecEnv(VecEnvWrapper):
+    """Appends each env copy's global state (slot 0's ``info["state"]``) to its slots'
+    observations, terminal observations included."""
+
+    def __init__(self, venv) -> None:
+        self.n_slots, self.state_dim = venv.n_slots, venv.state_dim
+        self.episode_steps = venv.episode_steps
+        self.actor_dim = venv.observation_space.shape[0]
+        space = spaces.Box(-np.inf, np.inf, (self.actor_dim + self.state_dim,), np.float32)
+        super().__init__(venv, observation_space=space)
+
+    def _states(self, infos: list[dict]) -> np.ndarray:
+        k = self.n_slots
+        return np.repeat(np.stack([infos[c]["state"] for c in range(0, len(infos), k)]), k, axis=0)
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        self.reset_infos = self.venv.reset_infos
+        return np.concatenate([obs, self._states(self.reset_infos)], axis=1).astype(np.float32)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        states = self._states(infos)
+        for i, info in enumerate(infos):
+            if "terminal_observation" in info:
+                info["terminal_observation"] = np.concatenate([info["terminal_observation"], states[i]])
+        return np.concatenate([obs, states], axis=1).astype(np.float32), rewards, dones, infos
+
+    def action_masks(self) -> np.ndarray:
+        return self.venv.action_masks()
