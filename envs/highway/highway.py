@@ -110,7 +110,8 @@ class HighwayEnv(ParallelEnv):
         except _sumo_errors() as err:
             self._recover(err)
             lane_cmd = [0] * len(acting)
-            exits, collided, _restarted = {k: "" for k in acting}, 0, True
+            # The lost vehicles' slots end by truncation (outcome ""), not by an exit.
+            exits, collided = {k: "" for k in acting}, 0
         self.episode_step += 1
         truncate_all = self.episode_step >= self.config.episode_steps
         live = self._live_slots()
