@@ -139,3 +139,16 @@ def test_mappo_with_central_critic_trains_and_evaluates(tmp_path):
     run = run_train(tmp_path, "mappo", "dr", episodes=2, extra=["--set", "central_critic=true"])
     assert yaml.safe_load((run / "config.yaml").read_text())["hyperparams"]["central_critic"]
     assert evaluate.main([str(run), "--trials", "1", "--episodes", "1", "--no-progress"]) == 0
+
+
+def test_qmix_resume_restores_counters_optimiser_and_replay(tmp_path):
+    from sb3_diffrew.qmix import QMIX
+
+    run = run_train(tmp_path, "qmix", "dr", episodes=3, extra=["--save-replay"])
+    assert (run / "replay_buffer.npz").exists()
+    saved = QMIX.load(sorted((run / "checkpoints").glob("ep_*.safetensors"))[-1])
+    assert saved.episodes >= 3 and saved.n_updates > 0
+    assert saved.optim.state_dict()["state"]  # the optimiser's moments travel with it
+    assert train.main(["--resume", str(run), "--episodes", "5", "--no-progress", "--save-replay"]) == 0
+    final = QMIX.load(run / "final.safetensors")
+    assert final.episodes > saved.episodes and final.num_timesteps > saved.num_timesteps
