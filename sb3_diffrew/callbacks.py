@@ -67,6 +67,7 @@ class EpisodeLogger(BaseCallback):
         self.bar = tqdm(total=self.total_episodes, initial=self.episodes, unit="ep",
                         desc="training", disable=not self.show_progress, dynamic_ncols=True)
         self._clock = (time.perf_counter(), self.num_timesteps)
+        self._rate = float("nan")
 
     def _on_step(self) -> bool:
         for summary in episode_summaries(self.locals["infos"]):
@@ -77,9 +78,11 @@ class EpisodeLogger(BaseCallback):
 
     def _log(self, s: dict[str, Any]) -> None:
         now, steps = time.perf_counter(), self.num_timesteps
-        n_slots = self.training_env.n_slots
-        env_steps_per_s = (steps - self._clock[1]) / n_slots / max(now - self._clock[0], 1e-9)
-        self._clock = (now, steps)
+        if steps > self._clock[1]:  # copies finishing in the same step share one rate
+            n_slots = self.training_env.n_slots
+            self._rate = (steps - self._clock[1]) / n_slots / max(now - self._clock[0], 1e-9)
+            self._clock = (now, steps)
+        env_steps_per_s = self._rate
         row = {"episode": self.episodes, "timesteps": steps, "team_return": s["team_return"],
                "occupied_share": s["occupied_share"], "env_steps_per_s": env_steps_per_s}
         row.update({f"reward_{k}": v for k, v in s["components"].items()})
