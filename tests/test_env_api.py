@@ -134,7 +134,21 @@ def test_rgb_array_render_draws_the_road(make_env):
 def test_aec_env_runs(make_env):
     aec = highway_v0.env(penetration=1.0)
     aec.reset(seed=0)
-    for _agent in aec.agent_iter(200):
+    seen = set()
+    for agent in aec.agent_iter(200):
         _, _, term, trunc, _ = aec.last()
+        seen.add(agent)
         aec.step(None if term or trunc else 4)
     aec.close()
+    assert seen and seen <= set(aec.possible_agents)
+
+
+def test_action_masks_match_the_infos(make_env):
+    env = make_env(penetration=1.0)
+    _, infos = env.reset(seed=5)
+    for _ in range(30):
+        masks = env.action_masks()
+        assert set(masks) == set(env.agents)
+        for agent, mask in masks.items():
+            assert (mask == infos[agent]["action_mask"]).all()
+        *_, infos = env.step({a: 4 for a in env.agents})

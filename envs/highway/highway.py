@@ -155,10 +155,8 @@ class HighwayEnv(ParallelEnv):
         return np.concatenate([per_slot.ravel(), traffic]).astype(np.float32)
 
     def action_masks(self) -> dict[str, np.ndarray]:
-        """Current masks of the live agents (also given in ``infos[agent]["action_mask"]``)."""
-        live = self._live_slots()
-        _, masks = self._observe(live)
-        return {self.possible_agents[k]: masks[i] for i, k in enumerate(live)}
+        """Masks of the live agents, as given in the last ``infos[agent]["action_mask"]``."""
+        return {self.possible_agents[k]: self._last_masks[k] for k in self._live_slots()}
 
     def add_vehicle(self, cav: bool, objective: str, lane: int, x: float, speed: float) -> str:
         """Insert a vehicle at a given place (scripted scenes, tests); it enters at the next
@@ -218,6 +216,7 @@ class HighwayEnv(ParallelEnv):
         self._lane, self._goal, self._route_lane = [0] * k, [0] * k, [-1] * k
         self._standing = [0.0] * k
         self._last_rows: dict[int, np.ndarray] = {}  # slot -> its latest observation row
+        self._last_masks: dict[int, np.ndarray] = {}  # slot -> its latest action mask
         self._used: set[int] = set(used or ())
         self._added = 0
         if not keep_stats:
@@ -348,7 +347,7 @@ class HighwayEnv(ParallelEnv):
                 if lane != self._route_lane[k] and x > route_zone:
                     # Route it to the exit its lane feeds, so it never sticks at the road's end.
                     # Only near the end: CAVs make no strategic lane changes, so the route
-                    # matters nowhere else, and setRoute on every lane change costs 10 us.
+                    # matters nowhere else, and setRoute on every lane change costs ~20 us.
                     veh.setRoute(vid, [ROAD, self._exit_of_lane[lane]])
                     self._route_lane[k] = lane
                 self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]
@@ -388,6 +387,7 @@ class HighwayEnv(ParallelEnv):
                                         self._obs_params)
         if live:
             self._last_rows = dict(zip(live, obs))
+            self._last_masks = dict(zip(live, masks))
             for k, front in zip(live, fronts, strict=False):
                 self._gap[k] = front
         return obs, masks
