@@ -59,8 +59,9 @@ Action space
     ``Discrete(9)``: index a = 3 * lat + lon with lon = a % 3 in (decelerate, keep,
     accelerate) and lat = a // 3 in (right, hold, left); 4 = keep speed, hold lane. Speed:
     v' = clip(v + (lon - 1) * acc_step * dt, 0, v_max) (Eq. 5). A lane change off the road
-    becomes "hold" (Eq. 7). ``infos[slot]["action_mask"]`` (9 booleans) masks lane changes
-    off the road and, with ``mask_unsafe_lane_changes``, into a lane with a vehicle within
+    becomes "hold" (Eq. 7). ``infos[slot]["action_mask"]`` (9 int8 0/1, PettingZoo's
+    convention) masks lane changes off the road and, with ``mask_unsafe_lane_changes``,
+    into a lane with a vehicle within
     ``lane_change_min_gap`` (6 m) bumper to bumper; the gap mask is advice, not enforced.
 
 Rewards

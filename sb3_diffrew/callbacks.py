@@ -20,7 +20,7 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
-from .metrics import METRIC_NAMES, MetricsAccumulator
+from .metrics import METRIC_NAMES
 from .run import checkpoint_path, model_suffix, save_sidecar
 
 TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"), ("time/", "charts/"))
@@ -67,6 +67,7 @@ class EpisodeLogger(BaseCallback):
         self.bar = tqdm(total=self.total_episodes, initial=self.episodes, unit="ep",
                         desc="training", disable=not self.show_progress, dynamic_ncols=True)
         self._clock = (time.perf_counter(), self.num_timesteps)
+        self._start = self._clock[0]
         self._rate = float("nan")
 
     def _on_step(self) -> bool:
@@ -79,12 +80,13 @@ class EpisodeLogger(BaseCallback):
     def _log(self, s: dict[str, Any]) -> None:
         now, steps = time.perf_counter(), self.num_timesteps
         if steps > self._clock[1]:  # copies finishing in the same step share one rate
-            n_slots = self.training_env.n_slots
-            self._rate = (steps - self._clock[1]) / n_slots / max(now - self._clock[0], 1e-9)
+            n_seats = self.training_env.n_seats
+            self._rate = (steps - self._clock[1]) / n_seats / max(now - self._clock[0], 1e-9)
             self._clock = (now, steps)
         env_steps_per_s = self._rate
-        row = {"episode": self.episodes, "timesteps": steps, "team_return": s["team_return"],
-               "occupied_share": s["occupied_share"], "env_steps_per_s": env_steps_per_s}
+        row = {"episode": self.episodes, "timesteps": steps, "time_s": now - self._start,
+               "team_return": s["team_return"], "occupied_share": s["occupied_share"],
+               "unseated_share": s["unseated_share"], "env_steps_per_s": env_steps_per_s}
         row.update({f"reward_{k}": v for k, v in s["components"].items()})
         row.update({k: s["metrics"][k] for k in (*METRIC_NAMES, "collisions")})
         w, ep = self.writer, self.episodes
@@ -94,6 +96,7 @@ class EpisodeLogger(BaseCallback):
         for name, value in s["components"].items():
             w.add_scalar(f"charts/reward/{name}", value, ep)
         w.add_scalar("charts/occupied_share", s["occupied_share"], ep)
+        w.add_scalar("charts/unseated_share", s["unseated_share"], ep)
         w.add_scalar("charts/env_steps_per_s", env_steps_per_s, ep)
         for name in (*METRIC_NAMES, "collisions"):
             value = s["metrics"][name]
@@ -165,24 +168,6 @@ def save_model(model, path: Path, episodes: int, reward_state: dict[str, float])
                         "num_timesteps": int(model.num_timesteps)})
 
 
-def run_greedy_episodes(model, venv, episodes: int) -> tuple[dict[str, float], list[float]]:
-    """Greedy rollouts on ``venv`` until ``episodes`` episodes ended (over all copies)."""
-    obs = venv.reset()
-    acc = MetricsAccumulator()
-    returns: list[float] = []
-    state = None
-    starts = np.ones(venv.num_envs, dtype=bool)
-    while len(returns) < episodes:
-        action, state = model.predict(obs, state=state, episode_start=starts, deterministic=True,
-                                      action_masks=venv.action_masks())
-        obs, _, dones, infos = venv.step(action)
-        starts = dones
-        for s in episode_summaries(infos):
-            returns.append(s["team_return"])
-            acc.merge_raw(s["raw_metrics"])
-    return acc.summary(), returns
-
-
 class GreedyEvaluator(BaseCallback):
     """Every ``every`` episodes, greedy episodes on a separate env process; keeps ``best``
     by success rate (ties: team return)."""
@@ -205,13 +190,16 @@ class GreedyEvaluator(BaseCallback):
         self._last = self.episode_log.episodes
         if self.venv is None:
             self.venv = self.make_env()
-        metrics, returns = run_greedy_episodes(self.model, self.venv, self.n_episodes)
+        from .evaluation import run_episodes
+
+        result = run_episodes(self.model, self.venv, self.n_episodes)
+        metrics, mean_return = result.metrics, result.mean_return
         w, ep = self.episode_log.writer, self.episode_log.episodes
-        w.add_scalar("eval/team_return", float(np.mean(returns)), ep)
+        w.add_scalar("eval/team_return", mean_return, ep)
         for name in METRIC_NAMES:
             if not math.isnan(metrics[name]):
                 w.add_scalar(f"eval/{name}", metrics[name], ep)
-        score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), float(np.mean(returns)))
+        score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), mean_return)
         if score > self.best:
             self.best = score
             best = self.run_dir / f"best{model_suffix(self.model)}"

@@ -11,10 +11,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from .algos import algo_class
+from .algos import algo_class, default_hyperparams, make_algo_env
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, named_model
-from .vec_env import make_padded_env
 
 
 class CheckpointError(ValueError):
@@ -39,22 +38,20 @@ def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
     return run_dir, latest
 
 
-def load_checked_model(cfg: RunConfig, path: Path, env_obs_dim: int, n_slots: int,
-                       state_dim: int = 0):
+def load_checked_model(cfg: RunConfig, path: Path, venv):
+    """The model at ``path``, checked against the VecEnv it will drive."""
     try:
         model = algo_class(cfg.algo).load(path, device="cpu")
     except Exception as err:  # noqa: BLE001 - any failure to read is reported the same way
         raise CheckpointError(f"cannot load {cfg.algo} checkpoint {path}: {err}") from err
-    shape = tuple(model.observation_space.shape)
-    central = bool(cfg.hyperparams.get("central_critic"))
-    expected = env_obs_dim + (state_dim if central else 0)
-    if shape != (expected,):
+    shape, expected = tuple(model.observation_space.shape), tuple(venv.observation_space.shape)
+    if shape != expected:
         raise CheckpointError(
             f"{path} was trained for observations of shape {shape}, but this env configuration "
-            f"gives ({expected},): check max_neighbours, n_slots and the env settings")
-    trained_slots = getattr(model, "n_slots", n_slots)
-    if trained_slots != n_slots:
-        raise CheckpointError(f"{path} was trained with n_slots={trained_slots}, the env has {n_slots}")
+            f"gives {expected}: check max_neighbours, n_seats and the env settings")
+    trained = getattr(model, "n_slots", venv.n_seats)  # QMIX's mixer is sized by the seats
+    if trained != venv.n_seats:
+        raise CheckpointError(f"{path} was trained with n_seats={trained}, the env has {venv.n_seats}")
     return model
 
 
@@ -64,32 +61,30 @@ class TrialResult:
     mean_return: float
 
 
-def run_trial(model, env, seed: int, episodes: int, frames: list | None = None,
-              max_frames: int = 0, progress: tqdm | None = None) -> TrialResult:
-    agents = env.possible_agents
-    # A central-critic policy reads [own observation, global state] (the actor uses the first).
-    with_state = model.observation_space.shape[0] > env.unwrapped.obs_dim
-    obs, infos = env.reset(seed=seed)
-    acc, returns = MetricsAccumulator(env.unwrapped.config.step_length), []
-    state, starts = None, np.ones(len(agents), dtype=bool)
+def run_episodes(model, venv, episodes: int, deterministic: bool = True,
+                 frames: list | None = None, max_frames: int = 0,
+                 progress: tqdm | None = None) -> TrialResult:
+    """Roll ``model`` out on ``venv`` until ``episodes`` episodes ended (over all copies).
+
+    The one rollout loop: training-time evaluation and ``evaluate.py`` both use it."""
+    obs = venv.reset()
+    acc = MetricsAccumulator(venv.step_length)
+    returns: list[float] = []
+    state, starts = None, np.ones(venv.num_envs, dtype=bool)
     while len(returns) < episodes:
-        batch = np.stack([obs[a] for a in agents])
-        if with_state:
-            batch = np.concatenate([batch, np.repeat(env.state()[None], len(agents), 0)], axis=1)
-        masks = np.stack([infos[a]["action_mask"] for a in agents])
-        actions, state = model.predict(batch, state=state, episode_start=starts,
-                                       deterministic=True, action_masks=masks)
-        obs, _, terms, truncs, infos = env.step(dict(zip(agents, np.asarray(actions).tolist())))
-        starts = np.array([terms[a] or truncs[a] for a in agents])
+        actions, state = model.predict(obs, state=state, episode_start=starts,
+                                       deterministic=deterministic,
+                                       action_masks=venv.action_masks())
+        obs, _, starts, infos = venv.step(actions)
         if frames is not None and len(frames) < max_frames:
-            frames.append(env.render())
-        summary = infos[agents[0]].get("episode_metrics")
-        if summary is not None:
-            returns.append(summary["team_return"])
-            acc.merge_raw(summary["raw_metrics"])
-            if progress is not None:
-                progress.update(1)
-            obs, infos = env.reset()  # the traffic goes on
+            frames.extend(f for f in venv.get_images() if f is not None)
+        for info in infos:
+            summary = info.get("episode_metrics")
+            if summary is not None:
+                returns.append(summary["team_return"])
+                acc.merge_raw(summary["raw_metrics"])
+                if progress is not None:
+                    progress.update(1)
     return TrialResult(acc.summary(), float(np.mean(returns)))
 
 
@@ -104,19 +99,25 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
     elif gif is not None:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
-    env = make_padded_env(env_cfg, cfg.reward, cfg.reward_cfg)
-    model = load_checked_model(cfg, path, env.unwrapped.obs_dim, env_cfg.n_slots,
-                               env.unwrapped.state_dim)
+    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
+                         in_process=True)
+    try:
+        model = load_checked_model(cfg, path, venv)
+    except CheckpointError:
+        venv.close()
+        raise
     results, frames = [], ([] if gif is not None else None)
     bar = tqdm(total=trials * episodes, unit="ep", desc=f"evaluating {run_dir.name}",
                disable=not show_progress)
     try:
         for trial in range(trials):
-            results.append(run_trial(model, env, seed + trial, episodes,
-                                     frames if trial == 0 else None, 300, bar))
+            venv.seed(seed + trial)  # each trial restarts SUMO with its own seed
+            results.append(run_episodes(model, venv, episodes, frames=frames if trial == 0 else None,
+                                        max_frames=300, progress=bar))
     finally:
         bar.close()
-        env.close()
+        venv.close()
     if gif is not None and frames:
         import imageio.v2 as imageio
 

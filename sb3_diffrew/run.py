@@ -35,6 +35,7 @@ class RunConfig:
     seed: int = 0
     episodes: int = 1000
     n_envs: int = 2
+    n_seats: int = 8
     device: str = "cpu"
     checkpoint_every: int = 100
     eval_every: int = 200

@@ -9,7 +9,7 @@ from typing import Any
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from .algos import algo_class, build_model, default_hyperparams, needs_state
+from .algos import algo_class, build_model, default_hyperparams, make_algo_env
 from .callbacks import (
     CheckpointSaver,
     EpisodeLogger,
@@ -19,7 +19,6 @@ from .callbacks import (
     save_model,
 )
 from .run import RunConfig, latest_checkpoint, load_sidecar, model_suffix, named_model, save_config
-from .vec_env import make_vec_env
 
 EVAL_SEED_OFFSET = 10_000
 
@@ -53,7 +52,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    steps_per_episode = env_cfg.episode_steps * env_cfg.n_slots
+    steps_per_episode = env_cfg.episode_steps * cfg.n_seats
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
     start_episode = 0
     if resume:
@@ -72,7 +71,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
         venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
     else:
         save_config(run_dir, cfg)
-        model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, env_cfg.n_slots,
+        model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
                             cfg.seed, device)
     tb_dir = run_dir / "tb"
     tb_dir.mkdir(parents=True, exist_ok=True)
@@ -108,14 +107,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
 
 
 def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int):
-    """The run's VecEnv, with the global state appended for a central critic."""
-    venv = make_vec_env(env_cfg, cfg.reward, cfg.reward_cfg, n_envs,
-                        with_state=needs_state(cfg.algo, hp))
-    if cfg.algo == "mappo" and hp.get("central_critic"):
-        from .algos.central_critic import StateAugmentedVecEnv
-
-        venv = StateAugmentedVecEnv(venv)
-    return venv
+    """The run's VecEnv (worker processes), as the algorithm reads it."""
+    return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):

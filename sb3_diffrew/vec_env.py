@@ -1,219 +1,236 @@
-"""Highway env -> reward wrapper -> slot padding -> SuperSuit -> SB3 VecEnv.
+"""The SB3 VecEnv of the highway: ``n_envs`` env copies x ``n_seats`` seats.
 
-SB3 sees ``n_envs * K`` sub-environments: copy c's slot k is index ``c * K + k``. Each env copy
-runs in its own worker process (libsumo allows one simulation per process).
+SB3 sees ``n_envs * n_seats`` sub-environments: copy c's seat s is index ``c * n_seats + s``
+(see :mod:`sb3_diffrew.seats` for what a seat is). Each copy runs in its own worker process
+(libsumo allows one simulation per process) and sends, each step, one message of a few small
+arrays over a pipe; the learner builds SB3's per-sub-env ``infos`` only where something
+happened (a done seat, an episode's end). ``in_process=True`` runs one copy in this process
+(evaluation, notebooks).
+
+Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
+(one row per copy, for QMIX's mixer and MAPPO's central critic) and ``set_options`` (reset
+options reaching the env copies).
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
+import multiprocessing as mp
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import supersuit as ss
-from pettingzoo.utils.wrappers import BaseParallelWrapper
-from supersuit.vector.concat_vec_env import ConcatVecEnv
-from supersuit.vector.constructors import call_wrap
-from supersuit.vector.multiproc_vec import ProcConcatVec, decompress_info
-from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
-from supersuit.vector.vector_constructors import vec_env_args
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from envs.highway.config import HighwayConfig
-from envs.highway.highway import ONLY_KEEP_HOLD, HighwayEnv
 
-from .metrics import MetricsAccumulator
-from .rewards import RewardConfig, TeamRewardWrapper, make_reward_env
+from .rewards import RewardConfig
+from .seats import SeatedHighway, SeatStep, seat_state_dim
 
-
-def reward_wrapper_of(env) -> TeamRewardWrapper | None:
-    while env is not None:
-        if isinstance(env, TeamRewardWrapper):
-            return env
-        env = getattr(env, "env", None)
-    return None
+DEFAULT_SEATS = 8
 
 
-class SlotPadding(BaseParallelWrapper):
-    """Every slot present at every step, as SuperSuit requires (instead of ``black_death_v3``,
-    which in SuperSuit 3.11.0 misses truncation-only ends and one agent's exit).
-
-    An empty slot has an all-zero observation, reward 0, one legal action (keep speed, hold
-    lane) and ``info["active"] = False``. The step a slot's vehicle leaves is terminal for that
-    slot, so no value is bootstrapped from one vehicle into the next one that takes the slot.
-    At the 180th step every slot is truncated (SuperSuit then resets, which continues the
-    traffic). At that step slot 0's info carries ``episode_metrics``: team return and its
-    components, the Eq. 26-29 metrics, the share of occupied slot-steps and the reward state.
-    With ``with_state`` every step's slot-0 info carries the global ``state`` (for QMIX).
-    """
-
-    def __init__(self, env, with_state: bool = False) -> None:
-        super().__init__(env)
-        base = env.unwrapped
-        self.possible_agents = list(base.possible_agents)
-        self._zero_obs = np.zeros(base.obs_dim, dtype=np.float32)
-        self._with_state = with_state
-        self._reward = reward_wrapper_of(env)
-        self._episode_steps = base.config.episode_steps
-        self._step_length = base.config.step_length
-        self._new_episode()
-
-    @property
-    def agents(self) -> list[str]:
-        return self.possible_agents
-
-    def _new_episode(self) -> None:
-        self._metrics = MetricsAccumulator(self._step_length)
-        self._return = 0.0
-        self._components: dict[str, float] = defaultdict(float)
-        self._occupied = 0
-        self._steps = 0
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        if options and "reward_state" in options and self._reward is not None:
-            self._reward.set_reward_state(options["reward_state"])
-        obs, infos = self.env.reset(seed=seed, options=options)
-        self._new_episode()
-        padded_obs, padded_infos = {}, {}
-        for agent in self.possible_agents:
-            padded_obs[agent], padded_infos[agent] = self._pad_one(agent, obs, infos)
-        self._attach_state(padded_infos)
-        return padded_obs, padded_infos
-
-    def _pad_one(self, agent: str, obs: dict, infos: dict) -> tuple[np.ndarray, dict]:
-        if agent in obs:
-            info = infos[agent]
-            info["active"] = True
-            return obs[agent], info
-        return self._zero_obs, {"action_mask": ONLY_KEEP_HOLD, "active": False}
-
-    def _attach_state(self, infos: dict) -> None:
-        if self._with_state:
-            infos[self.possible_agents[0]]["state"] = self.env.state()
-
-    def step(self, actions: dict[str, Any]):
-        live = self.env.agents
-        obs, rewards, terms, truncs, infos = self.env.step(
-            {a: actions[a] for a in live if a in actions})
-        record = self.env.unwrapped.step_record
-        self._account(record, rewards, infos)
-        end = self.env.unwrapped.episode_step >= self._episode_steps
-        p_obs, p_rew, p_term, p_trunc, p_info = {}, {}, {}, {}, {}
-        for agent in self.possible_agents:
-            p_obs[agent], p_info[agent] = self._pad_one(agent, obs, infos)
-            p_rew[agent] = float(rewards.get(agent, 0.0))
-            p_term[agent] = bool(terms.get(agent, False))
-            p_trunc[agent] = bool(truncs.get(agent, False)) or (end and not p_term[agent])
-        self._attach_state(p_info)
-        if end:
-            p_info[self.possible_agents[0]]["episode_metrics"] = self._episode_summary()
-        return p_obs, p_rew, p_term, p_trunc, p_info
-
-    def _account(self, record: dict, rewards: dict, infos: dict) -> None:
-        self._metrics.add_step(record)
-        slots = record["slots"]
-        self._steps += 1
-        self._occupied += len(slots)
-        if len(slots):
-            first = self.possible_agents[slots[0]]
-            self._return += float(rewards.get(first, 0.0))
-            for name, value in infos[first].get("reward_components", {}).items():
-                self._components[name] += value
-
-    def _episode_summary(self) -> dict[str, Any]:
-        self._metrics.end_episode()
-        summary = {"team_return": self._return,
-                   "occupied_share": self._occupied / max(1, self._steps * len(self.possible_agents)),
-                   "components": dict(self._components), "metrics": self._metrics.summary(),
-                   "raw_metrics": self._metrics.raw()}
-        if self._reward is not None:
-            summary["reward_state"] = self._reward.get_reward_state()
-        return summary
+def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
+    parent_conn.close()
+    env = SeatedHighway(**env_args)
+    try:
+        while True:
+            cmd, data = conn.recv()
+            if cmd == "step":
+                conn.send(env.step(data))
+            elif cmd == "reset":
+                conn.send(env.reset(*data))
+            elif cmd == "close":
+                break
+    except (KeyboardInterrupt, EOFError):
+        pass
+    finally:
+        env.close()
+        conn.close()
 
 
-class SB3HighwayVecEnv(SB3VecEnvWrapper):
-    """SuperSuit 3.11.0's SB3 wrapper with three narrow fixes:
+class _LocalCopy:
+    """One copy in this process, with the worker's send/recv shape."""
 
-    - seeding: ``seed()`` is stored and used at the next ``reset`` (the original forwards to a
-      vector env that has no ``seed()`` and crashes when an algorithm is given ``seed=``);
-    - ``info["TimeLimit.truncated"]`` is set where a slot was truncated but not terminated, so
-      SB3 bootstraps at the 18 s cut of the continuing task but not when a vehicle leaves;
-    - action masks: ``has_attr("action_masks")`` / ``env_method("action_masks")`` return the
-      masks of the latest step's infos (what MaskablePPO and our DQN ask for).
-    Reset options (``set_options``) reach the PettingZoo env (used to restore CR's estimate).
-    """
+    def __init__(self, env_args: dict[str, Any]) -> None:
+        self.env = SeatedHighway(**env_args)
+        self._result: SeatStep | None = None
 
-    def __init__(self, venv, n_slots: int, state_dim: int | None = None,
-                 episode_steps: int | None = None) -> None:
-        super().__init__(venv)
-        self.n_slots, self.state_dim, self.episode_steps = n_slots, state_dim, episode_steps
+    def send(self, message) -> None:
+        cmd, data = message
+        if cmd == "step":
+            self._result = self.env.step(data)
+        elif cmd == "reset":
+            self._result = self.env.reset(*data)
+        elif cmd == "close":
+            self.env.close()
+
+    def recv(self) -> SeatStep:
+        result, self._result = self._result, None
+        return result
+
+
+class _RemoteCopy:
+    def __init__(self, ctx, env_args: dict[str, Any]) -> None:
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker, args=(child, self.conn, env_args), daemon=True)
+        self.process.start()
+        child.close()
+
+    def send(self, message) -> None:
+        self.conn.send(message)
+
+    def recv(self) -> SeatStep:
+        return self.conn.recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("close", None))
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.terminate()
+        self.conn.close()
+
+
+class HighwayVecEnv(VecEnv):
+    """``n_envs`` highway copies with ``n_seats`` seats each, as one SB3 VecEnv."""
+
+    def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
+                 reward_config: RewardConfig | None = None, n_envs: int = 1,
+                 n_seats: int = DEFAULT_SEATS, with_state: bool = False,
+                 in_process: bool = False) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs={n_envs!r} must be >= 1")
+        if in_process and n_envs != 1:
+            raise ValueError("in_process=True runs one copy (libsumo: one simulation per process)")
+        if not 1 <= n_seats <= env_config.n_slots:
+            raise ValueError(f"n_seats={n_seats!r} is out of range: allowed is 1..n_slots "
+                             f"({env_config.n_slots})")
+        args = {"env_config": env_config, "reward": reward, "reward_config": reward_config,
+                "n_seats": n_seats, "with_state": with_state}
+        self.n_copies, self.n_seats, self.with_state = n_envs, n_seats, with_state
+        self.episode_steps, self.step_length = env_config.episode_steps, env_config.step_length
+        self.state_dim = seat_state_dim(env_config, n_seats)
+        obs_dim = SeatedHighway.obs_dim_of(env_config)
+        obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        self._render_mode = env_config.render_mode
+        super().__init__(n_envs * n_seats, obs_space, spaces.Discrete(9))
+        if in_process:
+            self.copies: list[Any] = [_LocalCopy(args)]
+        else:
+            # fork: the learner holds no SUMO, and a forked worker starts in milliseconds.
+            ctx = mp.get_context("fork")
+            self.copies = [_RemoteCopy(ctx, args) for _ in range(n_envs)]
+        n = self.num_envs
+        self._obs = np.zeros((n, obs_dim), dtype=np.float32)
+        self._masks = np.ones((n, 9), dtype=bool)
+        self._states = np.zeros((n_envs, self.state_dim), dtype=np.float32)
         self._pending_seed: int | None = None
         self._pending_options: dict | None = None
-        self._masks = np.ones((self.num_envs, 9), dtype=bool)
+        self._actions: np.ndarray | None = None
+        self.closed = False
 
-    def seed(self, seed: int | None = None) -> list[int | None]:
-        self._pending_seed = seed
-        return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-    def set_options(self, options: dict | list | None = None) -> None:
-        self._pending_options = options[0] if isinstance(options, list) else options
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        seed = seed if seed is not None else self._pending_seed
-        options = options if options is not None else self._pending_options
+    # --- SB3 VecEnv API -----------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        seed, options = self._pending_seed, self._pending_options
         self._pending_seed = self._pending_options = None
-        observations, infos = self.venv.reset(seed=seed, options=options)
-        self.reset_infos = self._flat_reset_infos(infos)
-        self._store_masks(self.reset_infos)
-        return observations
+        for c, copy in enumerate(self.copies):
+            copy.send(("reset", (None if seed is None else seed + c, options)))
+        for c, copy in enumerate(self.copies):
+            self._take(c, copy.recv())
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self._obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions).reshape(self.n_copies, self.n_seats)
+        for c, copy in enumerate(self.copies):
+            copy.send(("step", actions[c]))
 
     def step_wait(self):
-        observations, rewards, terms, truncs, infos = self.venv.step_wait()
-        for i, info in enumerate(infos):
-            info["TimeLimit.truncated"] = bool(truncs[i] and not terms[i])
-        self._store_masks(infos)
-        return observations, rewards, np.logical_or(terms, truncs), infos
+        m = self.n_seats
+        rewards = np.zeros(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for c, copy in enumerate(self.copies):
+            out = copy.recv()
+            base = c * m
+            self._take(c, out)
+            rewards[base:base + m] = out.rewards
+            done = out.terminated | out.truncated
+            dones[base:base + m] = done
+            for seat in np.flatnonzero(done):
+                info = infos[base + seat]
+                info["terminal_observation"] = out.terminal_obs[seat]
+                info["TimeLimit.truncated"] = bool(out.truncated[seat])
+                if seat in out.exits:
+                    info["exit"] = out.exits[seat]
+            if out.summary is not None:
+                infos[base]["episode_metrics"] = out.summary
+        return self._obs.copy(), rewards, dones, infos
 
-    def _flat_reset_infos(self, infos: list) -> list[dict]:
-        # SuperSuit 3.11.0's ProcConcatVec.reset returns the workers' compressed infos
-        # ([(index, info), ...] per worker) where step() decompresses them.
-        if infos and isinstance(infos[0], list):
-            return decompress_info(self.num_envs, self.venv.idx_starts, infos)
-        return list(infos)
+    def _take(self, c: int, out: SeatStep) -> None:
+        rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+        self._obs[rows] = out.obs
+        self._masks[rows] = out.masks
+        if out.state is not None:
+            self._states[c] = out.state
 
-    def _store_masks(self, infos: list[dict]) -> None:
-        self._masks = np.stack([info.get("action_mask", ONLY_KEEP_HOLD) for info in infos])
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        self._pending_seed = seed
+        return [None if seed is None else seed + c for c in range(self.n_copies)]
 
-    def action_masks(self) -> np.ndarray:
-        return self._masks
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        self._pending_options = options[0] if isinstance(options, list) else options
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        for copy in self.copies:
+            if isinstance(copy, _RemoteCopy):
+                copy.close()
+            else:
+                copy.send(("close", None))
+        self.closed = True
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [copy.env.render() if isinstance(copy, _LocalCopy) else None for copy in self.copies]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        if attr_name == "render_mode":  # SB3's VecEnv asks for it when built
+            return [self._render_mode] * self.num_envs
+        raise AttributeError(f"{attr_name!r}: the highway VecEnv has no per-copy attributes")
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(f"{attr_name!r}: the highway VecEnv has no per-copy attributes")
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> Any:
+        if method_name == "action_masks":
+            return self._masks.copy()  # np.stack (sb3-contrib's get_action_masks) keeps it as is
+        raise AttributeError(f"{method_name!r} is not available through the highway VecEnv")
 
     def has_attr(self, attr_name: str) -> bool:
         return attr_name == "action_masks"
 
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        if method_name == "action_masks":
-            return list(self._masks)
-        raise AttributeError(f"{method_name!r} is not available through the SuperSuit vector env")
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * self.num_envs
+
+    # --- beyond SB3 ------------------------------------------------------------------------
+    def action_masks(self) -> np.ndarray:
+        """(num_envs, 9) legal actions for the next decision."""
+        return self._masks.copy()
+
+    def global_states(self) -> np.ndarray:
+        """(n_envs, state_dim) global state per copy for the next decision (``with_state``)."""
+        if not self.with_state:
+            raise RuntimeError("global_states() needs the VecEnv built with with_state=True")
+        return self._states.copy()
 
 
-def make_padded_env(env_config: HighwayConfig, reward: str, reward_config: RewardConfig,
-                    with_state: bool = False) -> SlotPadding:
-    env = HighwayEnv(env_config)
-    return SlotPadding(make_reward_env(env, reward, reward_config), with_state=with_state)
-
-
-def make_vec_env(env_config: HighwayConfig, reward: str = "dr",
+def make_vec_env(env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
-                 with_state: bool = False) -> SB3HighwayVecEnv:
+                 with_state: bool = False, n_seats: int = DEFAULT_SEATS,
+                 in_process: bool = False) -> HighwayVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
-    if n_envs < 1:
-        raise ValueError(f"n_envs={n_envs!r} must be >= 1")
-    padded = make_padded_env(env_config, reward, reward_config or RewardConfig(), with_state)
-    markov = ss.pettingzoo_env_to_vec_env_v1(padded)
-    # One worker process per copy, so the learner's process holds no SUMO (libsumo: one per
-    # process). concat_vec_envs_v1 (SuperSuit 3.11.0) keeps a single copy in-process, so the
-    # process-per-copy layout it builds for num_cpus > 1 is built here for every n_envs.
-    env_fns, obs_space, act_space = vec_env_args(markov, n_envs)
-    venv = ProcConcatVec([call_wrap(ConcatVecEnv, [fn]) for fn in env_fns], obs_space, act_space,
-                         n_envs * markov.num_envs, markov.metadata)
-    base = padded.unwrapped
-    return SB3HighwayVecEnv(venv, env_config.n_slots, base.state_dim, env_config.episode_steps)
+    return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, in_process)

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from envs import highway_v0
+
+# One intra-op thread: torch's default (one per core) fights the env worker processes on
+# small machines (a QMIX test took 246 s with default threads, 12 s with one).
+torch.set_num_threads(1)
 
 
 @pytest.fixture

@@ -8,11 +8,9 @@ episode terminates. The optimum is 8 (2B, both play 1); independent learners set
 from __future__ import annotations
 
 import numpy as np
-import supersuit as ss
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-
-from sb3_diffrew.vec_env import SB3HighwayVecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 PAYOFF_2B = np.array([[0.0, 1.0], [1.0, 8.0]])
 
@@ -61,10 +59,74 @@ class TwoStepGame(ParallelEnv):
         return out
 
 
-def make_vec(copies: int = 4) -> SB3HighwayVecEnv:
-    markov = ss.pettingzoo_env_to_vec_env_v1(TwoStepGame())
-    venv = ss.concat_vec_envs_v1(markov, copies, num_cpus=0, base_class="gymnasium")
-    return SB3HighwayVecEnv(venv, n_slots=2, state_dim=3, episode_steps=2)
+class TwoStepVecEnv(VecEnv):
+    """``copies`` games as the learner sees the highway: 2 seats per copy, ``global_states()``,
+    ``action_masks()`` and the copy's episode end marked on its seat 0 (``episode_metrics``)."""
+
+    n_seats, state_dim, episode_steps = 2, 3, 2
+
+    def __init__(self, copies: int) -> None:
+        self.games = [TwoStepGame() for _ in range(copies)]
+        super().__init__(2 * copies, spaces.Box(0.0, 1.0, (3,), np.float32), spaces.Discrete(2))
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([[g.state(), g.state()] for g in self.games]).astype(np.float32)
+
+    def reset(self):
+        for g in self.games:
+            g.reset()
+        return self._obs()
+
+    def step_async(self, actions):
+        self._actions = np.asarray(actions).reshape(-1, 2)
+
+    def step_wait(self):
+        rewards, dones, infos = np.zeros(self.num_envs, np.float32), np.zeros(self.num_envs, bool), []
+        for c, g in enumerate(self.games):
+            last = g.state()
+            _, rew, terms, _, _ = g.step(dict(zip(g.possible_agents, self._actions[c].tolist())))
+            rewards[2 * c: 2 * c + 2] = rew["a0"]
+            if terms["a0"]:
+                dones[2 * c: 2 * c + 2] = True
+                infos += [{"terminal_observation": last, "TimeLimit.truncated": False,
+                           "episode_metrics": {"team_return": float(rew["a0"])}},
+                          {"terminal_observation": last, "TimeLimit.truncated": False}]
+                g.reset()
+            else:
+                infos += [{}, {}]
+        return self._obs(), rewards, dones, infos
+
+    def global_states(self) -> np.ndarray:
+        return np.stack([g.state() for g in self.games])
+
+    def action_masks(self) -> np.ndarray:
+        return np.ones((self.num_envs, 2), bool)
+
+    def close(self):
+        pass
+
+    def seed(self, seed=None):
+        return [seed] * self.num_envs
+
+    def get_attr(self, attr_name, indices=None):
+        if attr_name == "render_mode":
+            return [None] * self.num_envs
+        raise AttributeError(attr_name)
+
+    def set_attr(self, attr_name, value, indices=None):
+        raise AttributeError(attr_name)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        if method_name == "action_masks":
+            return self.action_masks()
+        raise AttributeError(method_name)
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * self.num_envs
+
+
+def make_vec(copies: int = 4) -> TwoStepVecEnv:
+    return TwoStepVecEnv(copies)
 
 
 def greedy_return(model) -> float:

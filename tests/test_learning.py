@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import train
-from sb3_diffrew.evaluation import load_checked_model, resolve_checkpoint, run_trial
+from sb3_diffrew.evaluation import load_checked_model, resolve_checkpoint, run_episodes
 from sb3_diffrew.run import load_config
-from sb3_diffrew.vec_env import make_padded_env
+from sb3_diffrew.vec_env import make_vec_env
 
 
 class RandomLegalPolicy:
@@ -27,10 +27,14 @@ def test_mappo_dr_beats_random_success_rate(tmp_path):
     assert train.main(argv) == 0
     run, path = resolve_checkpoint(tmp_path / "learn")
     cfg = load_config(run)
-    env = make_padded_env(cfg.env_config, "dr", cfg.reward_cfg)
-    model = load_checked_model(cfg, path, env.unwrapped.obs_dim, cfg.env_config.n_slots)
-    trained = [run_trial(model, env, 500 + s, 10).metrics["success_rate"] for s in range(3)]
-    random = [run_trial(RandomLegalPolicy(s), env, 500 + s, 10).metrics["success_rate"]
-              for s in range(3)]
+    env = make_vec_env(cfg.env_config, "dr", cfg.reward_cfg, n_seats=cfg.n_seats, in_process=True)
+    model = load_checked_model(cfg, path, env)
+
+    def success(policy, seed: int) -> float:
+        env.seed(seed)
+        return run_episodes(policy, env, 10).metrics["success_rate"]
+
+    trained = [success(model, 500 + s) for s in range(3)]
+    random = [success(RandomLegalPolicy(s), 500 + s) for s in range(3)]
     env.close()
     assert np.mean(trained) > np.mean(random) + 5.0, (trained, random)

@@ -33,7 +33,7 @@ def test_truncation_at_episode_end_and_termination_at_exit(venv):
     exits = 0
     for t in range(1, CFG.episode_steps + 1):
         _, _, dones, infos = venv.step(random_legal(venv.action_masks(), rng))
-        truncated = np.array([i["TimeLimit.truncated"] for i in infos])
+        truncated = np.array([i.get("TimeLimit.truncated", False) for i in infos])
         if t < CFG.episode_steps:
             assert not truncated.any()  # a vehicle leaving is a terminal step, not a time limit
             exits += int(dones.sum())
@@ -52,7 +52,7 @@ class LegalActionChecker(VecEnvWrapper):
 
     def __init__(self, venv):
         super().__init__(venv)
-        self.n_slots, self.checked = venv.n_slots, 0
+        self.n_seats, self.checked = venv.n_seats, 0
 
     def reset(self):
         return self.venv.reset()
@@ -81,8 +81,8 @@ def test_masks_reach_the_algorithm_and_empty_slots_do_not_train(venv, algo):
     else:
         hp.update(learning_starts_episodes=0.5, exploration_fraction=0.1)
     checked = LegalActionChecker(venv)
-    model = build_model(algo, checked, hp, CFG.episode_steps, CFG.n_slots, seed=0, device="cpu")
-    model.learn(total_timesteps=2 * CFG.episode_steps * CFG.n_slots)
+    model = build_model(algo, checked, hp, CFG.episode_steps, venv.n_seats, seed=0, device="cpu")
+    model.learn(total_timesteps=2 * CFG.episode_steps * venv.num_envs)
     assert checked.checked > 0
     if algo == "mappo":
         buf = model.rollout_buffer

@@ -393,7 +393,8 @@ class HighwayEnv(ParallelEnv):
         return obs, masks
 
     def _slot_info(self, k: int, mask: np.ndarray) -> dict[str, Any]:
-        return {"action_mask": mask, "vehicle": self._slot_vid[k] or self._last_vid.get(k)}
+        # int8, PettingZoo's and Gymnasium's mask dtype (gymnasium 1.4's sample(mask=) checks it).
+        return {"action_mask": mask.view(np.int8), "vehicle": self._slot_vid[k] or self._last_vid.get(k)}
 
     def _empty_record(self) -> dict[str, Any]:
         return self._make_record(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),

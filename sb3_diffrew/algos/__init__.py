@@ -1,7 +1,7 @@
 """Algorithm registry: names -> classes, with the paper's defaults (Table 2) in SB3 units.
 
 Budgets and frequencies are given in EPISODES (180 steps of one env copy) and converted
-here: SB3 counts ``num_timesteps`` in agent-steps (K slots x copies per vector step).
+here: SB3 counts ``num_timesteps`` in seat-steps (M seats x copies per vector step).
 """
 
 from __future__ import annotations
@@ -63,10 +63,10 @@ def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
                          f"allowed are {sorted(default_hyperparams(algo))}")
 
 
-def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_slots: int,
+def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
                 seed: int, device: str):
     """A new model for ``venv`` with hyperparameters ``hp`` (episode units converted)."""
-    steps_per_episode = episode_steps * n_slots  # agent-steps of one copy's episode
+    steps_per_episode = episode_steps * n_seats  # seat-steps of one copy's episode
     if algo == "mappo":
         from .mappo import MAPPO
 
@@ -107,6 +107,22 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_slots
 def needs_state(algo: str, hp: dict[str, Any]) -> bool:
     """Whether the algorithm reads the global state (QMIX's mixer, MAPPO's central critic)."""
     return algo == "qmix" or (algo == "mappo" and bool(hp.get("central_critic")))
+
+
+def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
+                  n_envs: int = 1, n_seats: int = 8, in_process: bool = False):
+    """The VecEnv stack an algorithm reads: seats, plus the global state where it needs it
+    (appended to the observation for MAPPO's central critic). Training, training-time
+    evaluation and ``evaluate.py`` all build it here."""
+    from ..vec_env import make_vec_env
+
+    venv = make_vec_env(env_config, reward, reward_config, n_envs,
+                        with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process)
+    if algo == "mappo" and hp.get("central_critic"):
+        from .central_critic import StateAugmentedVecEnv
+
+        venv = StateAugmentedVecEnv(venv)
+    return venv
 
 
 def algo_class(algo: str):

@@ -64,28 +64,27 @@ class CentralCriticPolicy(MaskableActorCriticPolicy):
 
 
 class StateAugmentedVecEnv(VecEnvWrapper):
-    """Appends each env copy's global state (slot 0's ``info["state"]``) to its slots'
+    """Appends each env copy's global state (``venv.global_states()``) to its seats'
     observations, terminal observations included."""
 
     def __init__(self, venv) -> None:
-        self.n_slots, self.state_dim = venv.n_slots, venv.state_dim
+        self.n_seats, self.state_dim = venv.n_seats, venv.state_dim
         self.episode_steps = venv.episode_steps
         self.actor_dim = venv.observation_space.shape[0]
         space = spaces.Box(-np.inf, np.inf, (self.actor_dim + self.state_dim,), np.float32)
         super().__init__(venv, observation_space=space)
 
-    def _states(self, infos: list[dict]) -> np.ndarray:
-        k = self.n_slots
-        return np.repeat(np.stack([infos[c]["state"] for c in range(0, len(infos), k)]), k, axis=0)
+    def _states(self) -> np.ndarray:
+        return np.repeat(self.venv.global_states(), self.n_seats, axis=0)
 
     def reset(self) -> np.ndarray:
         obs = self.venv.reset()
         self.reset_infos = self.venv.reset_infos
-        return np.concatenate([obs, self._states(self.reset_infos)], axis=1).astype(np.float32)
+        return np.concatenate([obs, self._states()], axis=1).astype(np.float32)
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        states = self._states(infos)
+        states = self._states()
         for i, info in enumerate(infos):
             if "terminal_observation" in info:
                 info["terminal_observation"] = np.concatenate([info["terminal_observation"], states[i]])

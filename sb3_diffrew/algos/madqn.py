@@ -115,7 +115,7 @@ class MADQN(DQN):
         for i in rows:
             if dones[i] and infos[i].get("terminal_observation") is not None:
                 next_obs[i] = infos[i]["terminal_observation"]
-        next_masks = np.stack([infos[i]["action_mask"] for i in rows]) if len(rows) else []
+        next_masks = get_action_masks(self.env)[rows]
         timeouts = [infos[i].get("TimeLimit.truncated", False) for i in rows]
         replay_buffer.add_rows(self._last_obs[rows], next_obs[rows], buffer_action[rows],
                                reward[rows], dones[rows], timeouts, next_masks)

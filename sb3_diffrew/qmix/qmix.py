@@ -32,8 +32,8 @@ KEEP_HOLD = 4
 class QMIX:
     """Value decomposition with a monotonic mixer; drive it like an SB3 algorithm.
 
-    :param env: the slot VecEnv (``sb3_diffrew.vec_env.make_vec_env(..., with_state=True)``);
-        it has ``n_slots``, ``state_dim`` and ``episode_steps`` attributes
+    :param env: the seat VecEnv (``sb3_diffrew.vec_env.make_vec_env(..., with_state=True)``);
+        it has ``n_seats``, ``state_dim``, ``episode_steps`` and ``global_states()``
     :param learning_rate: optimiser step size (Table 2: 3e-4)
     :param gamma: discount factor (Table 2: 0.98)
     :param batch_size: episodes per update (Table 2: 32)
@@ -108,7 +108,7 @@ class QMIX:
     def _dims_of(env) -> dict[str, int]:
         if env is None:
             raise ValueError("QMIX needs an env (or saved dims) to size its networks")
-        k = env.n_slots
+        k = env.n_seats  # the agents the mixer combines: one copy's seats
         return {"n_slots": k, "n_copies": env.num_envs // k, "obs_dim": env.observation_space.shape[0],
                 "n_actions": int(env.action_space.n), "state_dim": int(env.state_dim),
                 "episode_limit": int(env.episode_steps)}
@@ -213,6 +213,7 @@ class QMIX:
         callback.on_training_start(locals(), globals())
         obs = env.reset()
         infos = env.reset_infos
+        self._states = env.global_states()
         copies = env.num_envs // k
         episodes = [self._new_episode(obs, infos, env.action_masks(), c) for c in range(copies)]
         state = None
@@ -220,6 +221,7 @@ class QMIX:
             masks = env.action_masks()
             actions, state = self.predict(obs, state, deterministic=False, action_masks=masks)
             new_obs, rewards, dones, infos = env.step(actions)
+            self._states = env.global_states()
             self.num_timesteps += env.num_envs
             new_masks = env.action_masks()
             starts = np.zeros(env.num_envs, bool)
@@ -229,9 +231,9 @@ class QMIX:
                 ep["actions"].append(actions[rows])
                 ep["reward"].append(float(rewards[rows][active][0]) if active.any() else 0.0)
                 self._append_inputs(ep, new_obs, infos, new_masks, c)
-                if dones[rows].all():
-                    # The team's episode ends when every slot is done; it bootstraps (a time
-                    # limit) unless every slot truly terminated.
+                if "episode_metrics" in infos[c * k]:
+                    # The team's episode ends at the copy's time limit; it bootstraps unless
+                    # every seat truly terminated.
                     truncated = any(infos[i].get("TimeLimit.truncated", False)
                                     for i in range(c * k, (c + 1) * k))
                     ep["terminated"] = [0.0] * (len(ep["reward"]) - 1) + [0.0 if truncated else 1.0]
@@ -253,9 +255,9 @@ class QMIX:
         return ep
 
     def _append_inputs(self, ep, obs, infos, masks, c: int) -> None:
-        k, rows = self.n_slots, slice(c * self.n_slots, (c + 1) * self.n_slots)
+        rows = slice(c * self.n_slots, (c + 1) * self.n_slots)
         ep["obs"].append(np.asarray(obs[rows], np.float32))
-        ep["state"].append(np.asarray(infos[c * k]["state"], np.float32))
+        ep["state"].append(self._states[c])
         ep["avail"].append(np.asarray(masks[rows], bool))
         ep["active"].append(np.asarray(masks[rows], bool).sum(-1) > 1)
 

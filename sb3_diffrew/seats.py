@@ -1,0 +1,212 @@
+"""One env copy as M learner *seats*: the rows the learner computes on follow the vehicles.
+
+The PettingZoo env has K = 16 fixed slots because PettingZoo forbids reviving an agent within
+an episode; at the paper's densities 84-93 % of those slot-steps are empty. The vector layer is
+not bound by that rule: here a copy exposes M seats (``n_seats``, default 8), and a seat is
+reused within an episode. The rules, which keep MAPPO, MADQN and QMIX correct without any
+extra signal:
+
+- a CAV on the road holds one seat until it leaves (or the episode is truncated);
+- the step its vehicle leaves, the seat is *done* (terminated at an exit, truncated when a
+  SUMO restart lost it) and its SB3 ``terminal_observation`` is the vehicle's last one;
+- a freed seat stays empty for one decision, so a seat's occupant changes only through an
+  empty decision: no value is bootstrapped and no GRU memory is carried from one vehicle to
+  the next (QMIX resets a seat's memory after an empty decision);
+- a CAV that finds no free seat is driven by ``keep speed, hold lane`` (action 4) until a seat
+  frees, then it is seated; such decisions are counted (``unseated_steps`` in the episode
+  summary, ``charts/unseated_share`` in TensorBoard), never hidden;
+- at the 180th step every seat is truncated; the traffic goes on and vehicles keep their seats.
+
+An empty seat has an all-zero observation, reward 0 and one legal action (4), so it never
+contributes a policy gradient or a replay transition.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from envs.highway import observation as ob
+from envs.highway.config import HighwayConfig
+from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
+
+from .metrics import MetricsAccumulator
+from .rewards import RewardConfig, TeamRewardWrapper, make_reward_env
+
+
+@dataclass
+class SeatStep:
+    """What one copy sends to the learner after a reset or a step (arrays over seats)."""
+
+    obs: np.ndarray  # (M, obs_dim) float32; the next decision's observations
+    rewards: np.ndarray  # (M,) float32
+    terminated: np.ndarray  # (M,) bool: the seat's vehicle left the road
+    truncated: np.ndarray  # (M,) bool: the episode's time limit, or a vehicle lost in a restart
+    masks: np.ndarray  # (M, 9) bool, for the next decision
+    state: np.ndarray | None  # global state for the next decision (with_state only)
+    terminal_obs: dict[int, np.ndarray]  # seat -> last observation, for done seats
+    exits: dict[int, str]  # seat -> exit outcome, for terminated seats
+    summary: dict[str, Any] | None  # the finished episode's summary, at the episode's end
+
+
+def reward_wrapper_of(env) -> TeamRewardWrapper | None:
+    while env is not None:
+        if isinstance(env, TeamRewardWrapper):
+            return env
+        env = getattr(env, "env", None)
+    return None
+
+
+def seat_state_dim(env_config: HighwayConfig, n_seats: int) -> int:
+    """Per seat [occupied, 10 own features], then vehicles per lane / 10 and mean speed."""
+    return n_seats * (1 + ob.N_OWN) + env_config.n_lanes + 1
+
+
+class SeatedHighway:
+    """The highway env with a reward wrapper, seen through ``n_seats`` seats (module docstring)."""
+
+    def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
+                 reward_config: RewardConfig | None = None, n_seats: int = 8,
+                 with_state: bool = False) -> None:
+        if not 1 <= n_seats <= env_config.n_slots:
+            raise ValueError(f"n_seats={n_seats!r} is out of range: allowed is 1..n_slots "
+                             f"({env_config.n_slots})")
+        self.base = HighwayEnv(env_config)
+        self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
+        self.reward = reward_wrapper_of(self.env)
+        self.n_seats, self.with_state = n_seats, with_state
+        self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
+        self._episode_steps = env_config.episode_steps
+        self._step_length = env_config.step_length
+        self._seat_of: dict[str, int] = {}  # agent (env slot) -> seat
+        self._occupant: list[str | None] = [None] * n_seats
+        self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
+        self._new_episode()
+
+    @staticmethod
+    def obs_dim_of(env_config: HighwayConfig) -> int:
+        return ob.N_OWN + env_config.max_neighbours * ob.N_NBR_COLS
+
+    def _new_episode(self) -> None:
+        self._metrics = MetricsAccumulator(self._step_length)
+        self._return = 0.0
+        self._components: dict[str, float] = defaultdict(float)
+        self._seated_steps = self._unseated_steps = self._steps = 0
+
+    # --- the two calls ------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None) -> SeatStep:
+        if options and "reward_state" in options and self.reward is not None:
+            self.reward.set_reward_state(options["reward_state"])
+        if seed is not None:  # a new simulation: nobody holds a seat
+            self._seat_of, self._occupant = {}, [None] * self.n_seats
+        obs, infos = self.env.reset(seed=seed, options=options)
+        self._new_episode()
+        self._cooling = set()
+        self._seat_new(obs)
+        return self._output(obs, infos, {}, {}, {}, {}, None)
+
+    def step(self, actions: np.ndarray) -> SeatStep:
+        """``actions``: one per seat; empty seats' actions are ignored."""
+        acting = {agent: int(actions[seat]) for agent, seat in self._seat_of.items()}
+        obs, rewards, terms, truncs, infos = self.env.step(acting)
+        self._account(rewards, infos)
+        end = self.base.episode_step >= self._episode_steps
+        rew = {seat: float(rewards.get(agent, 0.0)) for agent, seat in self._seat_of.items()}
+        terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
+        for agent, seat in list(self._seat_of.items()):
+            if not (terms.get(agent) or truncs.get(agent)):
+                continue
+            terminal_obs[seat], done_seats[seat] = obs[agent], bool(terms.get(agent))
+            if terms.get(agent):
+                exits[seat] = infos[agent].get("exit", "")
+            if not end or terms.get(agent):  # at the time limit vehicles keep their seats
+                del self._seat_of[agent]
+                self._occupant[seat] = None
+                freed.add(seat)
+        summary = None
+        if end:
+            summary = self._episode_summary()
+            obs, infos = self.env.reset()  # the traffic goes on; vehicles keep their seats
+            self._new_episode()
+        self._cooling = freed
+        self._seat_new(obs)
+        return self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)
+
+    # --- seats ----------------------------------------------------------------------------
+    def _seat_new(self, obs: dict[str, np.ndarray]) -> None:
+        """Give every live, unseated CAV the lowest free seat (not one freed this step)."""
+        live = set(self.base.agents)
+        waiting = [a for a in obs if a not in self._seat_of and a in live]
+        if not waiting:
+            return
+        free = [s for s in range(self.n_seats) if self._occupant[s] is None and s not in self._cooling]
+        for agent, seat in zip(waiting, free):
+            self._seat_of[agent], self._occupant[seat] = seat, agent
+
+    def _output(self, obs, infos, rew, done_seats, terminal_obs, exits, summary,
+                end: bool = False) -> SeatStep:
+        m = self.n_seats
+        out_obs = np.zeros((m, self.obs_dim), dtype=np.float32)
+        masks = np.tile(ONLY_KEEP_HOLD, (m, 1))
+        for agent, seat in self._seat_of.items():
+            out_obs[seat] = obs[agent]
+            masks[seat] = infos[agent]["action_mask"]
+        rewards = np.zeros(m, dtype=np.float32)
+        for seat, r in rew.items():
+            rewards[seat] = r
+        terminated = np.zeros(m, dtype=bool)
+        truncated = np.full(m, end)
+        for seat, term in done_seats.items():
+            terminated[seat], truncated[seat] = term, not term
+        if end:  # empty seats end too; their last observation is the empty one
+            for seat in range(m):
+                terminal_obs.setdefault(seat, np.zeros(self.obs_dim, dtype=np.float32))
+        state = self._state(out_obs) if self.with_state else None
+        return SeatStep(out_obs, rewards, terminated, truncated, masks, state, terminal_obs,
+                        exits, summary)
+
+    def _state(self, seat_obs: np.ndarray) -> np.ndarray:
+        occupied = np.zeros((self.n_seats, 1), dtype=np.float32)
+        occupied[list(self._seat_of.values())] = 1.0
+        traffic = self.base.state()[-(self.base.config.n_lanes + 1):]
+        per_seat = np.concatenate([occupied, seat_obs[:, : ob.N_OWN]], axis=1)
+        return np.concatenate([per_seat.ravel(), traffic]).astype(np.float32)
+
+    # --- episode accounting ---------------------------------------------------------------
+    def _account(self, rewards: dict, infos: dict) -> None:
+        record = self.base.step_record
+        self._metrics.add_step(record)
+        self._steps += 1
+        names = self.base.possible_agents
+        acting = [names[k] for k in record["slots"]]
+        seated = sum(1 for a in acting if a in self._seat_of)
+        self._seated_steps += seated
+        self._unseated_steps += len(acting) - seated
+        if acting:
+            self._return += float(rewards.get(acting[0], 0.0))
+            for name, value in infos[acting[0]].get("reward_components", {}).items():
+                self._components[name] += value
+
+    def _episode_summary(self) -> dict[str, Any]:
+        self._metrics.end_episode()
+        cav_steps = self._seated_steps + self._unseated_steps
+        summary = {"team_return": self._return,
+                   "occupied_share": self._seated_steps / max(1, self._steps * self.n_seats),
+                   "unseated_share": self._unseated_steps / cav_steps if cav_steps else 0.0,
+                   "components": dict(self._components), "metrics": self._metrics.summary(),
+                   "raw_metrics": self._metrics.raw()}
+        if self.reward is not None:
+            summary["reward_state"] = self.reward.get_reward_state()
+        return summary
+
+    def close(self) -> None:
+        self.env.close()
+
+    def render(self):
+        return self.base.render()
+
+
+__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "seat_state_dim"]
