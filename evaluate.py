@@ -43,8 +43,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gif", type=Path, default=None, help="record a 30 s top-down GIF of trial 1")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI)")
     p.add_argument("--plot", type=Path, default=None, help="also draw training curves to this PNG")
+    p.add_argument("--num-threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    if args.num_threads < 1:
+        p.error(f"--num-threads={args.num_threads} must be >= 1")
+    import torch
+
+    torch.set_num_threads(args.num_threads)
     if args.trials < 1 or args.episodes < 1:
         p.error("--trials and --episodes must be >= 1")
     overrides = {k: v for k, v in (("penetration", args.penetration),

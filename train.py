@@ -34,8 +34,14 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--flow-per-lane", type=float, default=250.0, help="inflow in veh/h/lane")
     p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="training budget in episodes")
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, torch and numpy")
-    p.add_argument("--n-envs", type=int, default=2, help="env copies, one worker process each")
+    p.add_argument("--n-envs", type=int, default=4,
+                   help="env copies, one worker process each (4 measured fastest on 2 cores)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
+    p.add_argument("--num-threads", type=int, default=1,
+                   help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
+                        "more fight the env workers)")
+    p.add_argument("--n-seats", type=int, default=8,
+                   help="learner seats per env copy (rows the learner computes on; see README)")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")
@@ -80,8 +86,12 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     for name in ("episodes", "n_envs"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
+    if not 1 <= args.n_seats <= env["n_slots"]:
+        raise ValueError(f"--n-seats={args.n_seats} is out of range: allowed is 1..n_slots "
+                         f"({env['n_slots']})")
     return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=args.episodes,
-                     n_envs=args.n_envs, device=args.device, checkpoint_every=args.checkpoint_every,
+                     n_envs=args.n_envs, n_seats=args.n_seats, device=args.device,
+                     checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, env=env,
                      reward_config=reward_config, hyperparams=hyperparams)
 
@@ -89,6 +99,11 @@ def build_config(args: argparse.Namespace) -> RunConfig:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args, parser = parse_args(argv)
+    if args.num_threads < 1:
+        parser.error(f"--num-threads={args.num_threads} must be >= 1")
+    import torch
+
+    torch.set_num_threads(args.num_threads)
     try:
         if args.resume is not None:
             run_dir = find_run_dir(args.resume)

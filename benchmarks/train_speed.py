@@ -1,52 +1,67 @@
-"""MAPPO training throughput on the highway env next to SB3 PPO on CartPole-v1.
+"""Training throughput as a user waits for it: env steps per second of ``train.py`` itself,
+against the env alone stepping random legal actions, in the same command.
 
-    python benchmarks/train_speed.py [--episodes 20] [--n-envs 2]
+    python benchmarks/train_speed.py [--algos mappo madqn qmix] [--episodes 80] [-- extra train.py args]
 
-Both learn with the same PPO settings and the same number of SB3 sub-envs (K slots x env
-copies; CartPole gets that many DummyVecEnv copies), one after the other in this process.
-Agent-steps/s count every sub-env step (SB3's ``num_timesteps``). Last line:
-``highway_agent_steps_per_s=<n> cartpole_agent_steps_per_s=<n> ratio=<n>``.
+For each algorithm, ``train.py`` runs in a subprocess with its defaults (greedy evaluation
+off, so only training is timed); its ``progress.csv`` gives the seconds at which each episode
+ended, and the rate is env steps (180 per episode of one copy) between the first and the last
+logged episode over the seconds between them (start-up and SUMO warm-up excluded, and stated).
+The env-alone rate comes from ``benchmarks/env_speed.py``'s loop, run right before each
+training run. Last line per algorithm:
+``algo=<a> train_env_steps_per_s=<n> env_only_steps_per_s=<n> ratio=<n>``.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env as make_gym_vec_env
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-from envs.highway.config import HighwayConfig
-from sb3_diffrew.algos import build_model, default_hyperparams
-from sb3_diffrew.vec_env import make_vec_env
+from benchmarks.env_speed import env_loop  # noqa: E402
+from envs.highway.config import HighwayConfig  # noqa: E402
 
 
-def timed_learn(model, timesteps: int) -> float:
+def train_rate(algo: str, episodes: int, extra: list[str], run_dir: Path) -> tuple[float, float]:
+    """(env steps/s between the first and last episode, seconds before the first episode)."""
+    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--episodes", str(episodes),
+           "--eval-every", "0", "--checkpoint-every", "0", "--no-progress",
+           "--run-dir", str(run_dir), "--run-name", algo, *extra]
     start = time.perf_counter()
-    model.learn(total_timesteps=timesteps)
-    return model.num_timesteps / (time.perf_counter() - start)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+    wall = time.perf_counter() - start
+    with open(run_dir / algo / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    first, last = rows[len(rows) // 10], rows[-1]  # skip the first tenth (QMIX fills its buffer)
+    steps = (int(last["episode"]) - int(first["episode"])) * HighwayConfig().episode_steps
+    seconds = float(last["time_s"]) - float(first["time_s"])
+    return steps / seconds, wall - float(last["time_s"])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=20, help="highway episodes (budget)")
-    parser.add_argument("--n-envs", type=int, default=2, help="highway env copies")
+    parser.add_argument("--algos", nargs="+", default=["mappo", "madqn", "qmix"])
+    parser.add_argument("--episodes", type=int, default=80)
+    parser.add_argument("--env-steps", type=int, default=10000, help="steps of the env-alone loop")
     parser.add_argument("--penetration", type=float, default=0.5)
-    args = parser.parse_args()
+    args, extra = parser.parse_known_args()
+    extra = [a for a in extra if a != "--"] + ["--penetration", str(args.penetration)]
     cfg = HighwayConfig(penetration=args.penetration)
-    hp = default_hyperparams("mappo")
-    timesteps = args.episodes * cfg.episode_steps * cfg.n_slots
-    venv = make_vec_env(cfg, "dr", n_envs=args.n_envs)
-    model = build_model("mappo", venv, hp, cfg.episode_steps, cfg.n_slots, seed=0, device="cpu")
-    highway = timed_learn(model, timesteps)
-    venv.close()
-    n_sub = args.n_envs * cfg.n_slots
-    cart_env = make_gym_vec_env("CartPole-v1", n_envs=n_sub, seed=0)
-    cart = PPO("MlpPolicy", cart_env, n_steps=int(hp["n_steps_episodes"] * cfg.episode_steps),
-                       batch_size=hp["batch_size"], n_epochs=hp["n_epochs"], seed=0, device="cpu")
-    cartpole = timed_learn(cart, timesteps)
-    print(f"highway_agent_steps_per_s={highway:.0f} cartpole_agent_steps_per_s={cartpole:.0f} "
-          f"ratio={highway / cartpole:.3f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for algo in args.algos:
+            env_only = env_loop(cfg, args.env_steps, seed=0)
+            train, startup = train_rate(algo, args.episodes, extra, Path(tmp))
+            print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final save) "
+                  f"{startup:.1f} s")
+            print(f"algo={algo} train_env_steps_per_s={train:.0f} env_only_steps_per_s={env_only:.0f} "
+                  f"ratio={train / env_only:.3f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ class RunConfig:
     reward: str = "dr"
     seed: int = 0
     episodes: int = 1000
-    n_envs: int = 2
+    n_envs: int = 4
     n_seats: int = 8
     device: str = "cpu"
     checkpoint_every: int = 100

@@ -19,7 +19,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "mappo": {
         "learning_rate": 3e-4,   # Table 2 (RMSprop)
         "gamma": 0.98,           # Table 2
-        "n_steps_episodes": 2,   # rollout: 2 episodes per env copy
+        # rollout: 1 episode per env copy; with the default 4 copies an update sees 4 episodes,
+        # as with the earlier 2 copies x 2 episodes (GAE stops at each episode's cut anyway)
+        "n_steps_episodes": 1,
         "batch_size": 256,       # occupied-slot samples per minibatch
         "n_epochs": 5,
         "gae_lambda": 0.95,
@@ -37,7 +39,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "batch_size": 32,             # Table 2
         "target_update_episodes": 10,  # Table 2
         "learning_starts_episodes": 2,
-        "train_freq": 4,              # vector steps between updates
+        "train_freq": 2,              # vector steps between updates (4 copies: 8 env steps)
         "gradient_steps": 1,
         "exploration_initial_eps": 1.0,
         "exploration_final_eps": 0.05,

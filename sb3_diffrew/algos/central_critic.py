@@ -10,9 +10,10 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
+
+from .mappo import SeatPolicy
 
 
 def _mlp(in_dim: int, arch: list[int], activation: type[nn.Module]) -> nn.Sequential:
@@ -46,7 +47,7 @@ class SplitMlpExtractor(nn.Module):
         return self.value_net(features)
 
 
-class CentralCriticPolicy(MaskableActorCriticPolicy):
+class CentralCriticPolicy(SeatPolicy):
     """MaskablePPO's policy with the actor/critic input split of :class:`SplitMlpExtractor`."""
 
     def __init__(self, *args, actor_dim: int, **kwargs) -> None:

@@ -11,8 +11,12 @@ from __future__ import annotations
 from collections.abc import Generator
 
 import numpy as np
+import torch as th
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.buffers import MaskableRolloutBuffer, MaskableRolloutBufferSamples
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+
+MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
 
 
 def active_rows(action_masks: np.ndarray) -> np.ndarray:
@@ -49,8 +53,40 @@ class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):
             yield self._get_samples(indices[start:end])
 
 
+class SeatPolicy(MaskableActorCriticPolicy):
+    """MaskablePPO's MLP policy with a lean rollout ``forward``.
+
+    The same networks, masking and sampling as sb3-contrib 2.9 (``torch.multinomial`` over the
+    masked softmax), without building a validated ``MaskableCategorical`` at every env step:
+    that object cost ~0.25 ms of the ~2 ms a training step took. The PPO update
+    (``evaluate_actions``) is sb3-contrib's own.
+    """
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False,
+                action_masks: np.ndarray | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        features = self.extract_features(obs)
+        if self.share_features_extractor:
+            latent_pi, latent_vf = self.mlp_extractor(features)
+        else:
+            latent_pi = self.mlp_extractor.forward_actor(features[0])
+            latent_vf = self.mlp_extractor.forward_critic(features[1])
+        values = self.value_net(latent_vf)
+        logits = self.action_net(latent_pi)
+        if action_masks is not None:
+            mask = th.as_tensor(action_masks, dtype=th.bool, device=logits.device).reshape(logits.shape)
+            logits = logits.masked_fill(~mask, MASKED_LOGIT)
+        log_p = th.log_softmax(logits, dim=-1)
+        if deterministic:
+            actions = logits.argmax(dim=-1)
+        else:
+            actions = th.multinomial(log_p.exp(), 1, True).squeeze(-1)
+        return actions, values, log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+
 class MAPPO(MaskablePPO):
     """MaskablePPO trained on occupied-slot samples only (see the module docstring)."""
+
+    policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
 
     def __init__(self, *args, **kwargs) -> None:
         kwargs.setdefault("rollout_buffer_class", ActiveSlotRolloutBuffer)

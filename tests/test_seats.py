@@ -1,0 +1,105 @@
+"""Seats: the learner's rows follow the vehicles, without changing what the algorithms learn."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from matrix_game import TwoStepVecEnv
+from stable_baselines3.common.logger import configure
+
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.algos.mappo import MAPPO
+from sb3_diffrew.seats import SeatedHighway
+
+
+def drive(env: SeatedHighway, steps: int):
+    """Keep speed and lane for ``steps`` decisions; yields each step's output and occupants."""
+    out = env.reset(seed=0)
+    for _ in range(steps):
+        before = list(env._occupant)
+        out = env.step(np.full(env.n_seats, 4))
+        yield out, before, list(env._occupant)
+
+
+def test_a_seat_changes_vehicle_only_through_an_empty_decision():
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100), "dr", n_seats=8)
+    reused = 0
+    try:
+        for out, before, after in drive(env, 400):
+            for seat, (a, b) in enumerate(zip(before, after)):
+                assert a is None or b is None or a == b, f"seat {seat} went from {a} to {b} directly"
+                if a is not None and b is None and not out.truncated[seat]:
+                    assert out.terminated[seat] or out.truncated[seat]
+                    assert not out.masks[seat].sum() > 1  # empty: one legal action
+            reused += sum(a is None and b is not None for a, b in zip(before, after))
+            live = set(env.base.agents)
+            assert set(env._seat_of) <= live
+    finally:
+        env.close()
+    assert reused > 8  # seats are reused within episodes, not one vehicle per seat
+
+
+def test_cavs_without_a_seat_are_counted_and_kept_in_lane():
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100), "dr", n_seats=1)
+    summaries = []
+    try:
+        for out, _, _ in drive(env, 2 * env.base.config.episode_steps):
+            if out.summary is not None:
+                summaries.append(out.summary)
+            unseated = set(env.base.agents) - set(env._seat_of)
+            rec = env.base.step_record
+            names = env.base.possible_agents
+            for k, action in zip(rec["slots"], rec["action"]):
+                if names[k] in unseated:
+                    assert action == 4
+    finally:
+        env.close()
+    assert len(summaries) == 2
+    assert all(0 < s["unseated_share"] < 1 for s in summaries)
+
+
+def _fill(model: MAPPO, columns: list[int], data: dict[str, np.ndarray]) -> None:
+    """Put the same two vehicles' transitions into ``columns`` of the model's rollout buffer;
+    every other column is an empty seat (zero observation, one legal action)."""
+    buf, n = model.rollout_buffer, model.n_envs
+    for t in range(buf.buffer_size):
+        obs = np.zeros((n, 3), np.float32)
+        masks = np.tile([True, False], (n, 1))
+        actions, rewards, starts = np.zeros(n, np.int64), np.zeros(n, np.float32), np.zeros(n, bool)
+        obs[columns], masks[columns] = data["obs"][t], True
+        actions[columns], rewards[columns] = data["actions"][t], data["rewards"][t]
+        starts[columns] = t == 0
+        with th.no_grad():
+            obs_t = th.as_tensor(obs)
+            values = model.policy.predict_values(obs_t).flatten()
+            _, log_prob, _ = model.policy.evaluate_actions(obs_t, th.as_tensor(actions), masks)
+        buf.add(obs, actions[:, None], rewards, starts, values, log_prob, action_masks=masks)
+    last = np.zeros((n, 3), np.float32)
+    last[columns] = data["last_obs"]
+    with th.no_grad():
+        buf.compute_returns_and_advantage(model.policy.predict_values(th.as_tensor(last)).flatten(),
+                                          np.zeros(n, bool))
+
+
+def test_seat_layout_gives_the_same_ppo_update_as_the_padded_layout():
+    rng = np.random.default_rng(0)
+    t_len = 6
+    data = {"obs": rng.normal(size=(t_len, 2, 3)).astype(np.float32),
+            "actions": rng.integers(0, 2, (t_len, 2)), "rewards": rng.normal(size=(t_len, 2)),
+            "last_obs": rng.normal(size=(2, 3)).astype(np.float32)}
+    models = []
+    for copies, columns in ((8, [3, 9]), (4, [0, 1])):  # 16 padded slots vs 8 seats
+        model = MAPPO("MlpPolicy", TwoStepVecEnv(copies), n_steps=t_len, batch_size=1000,
+                      n_epochs=1, learning_rate=1e-2, seed=0, device="cpu")
+        model.set_logger(configure(None, []))
+        if models:
+            model.policy.load_state_dict(models[0].policy.state_dict())
+        _fill(model, columns, data)
+        models.append(model)
+    before = [p.detach().clone() for p in models[0].policy.parameters()]
+    for model in models:
+        model.train()
+    padded, seated = (list(m.policy.parameters()) for m in models)
+    assert any(not th.allclose(b, p) for b, p in zip(before, padded))  # the update did something
+    for p, s in zip(padded, seated):
+        assert th.allclose(p, s, atol=1e-6)
