@@ -1,8 +1,8 @@
 """Evaluate trained runs with the greedy policy and print the paper's metrics table.
 
-    python evaluate.py runs/mappo_dr_p0.5_s0_...                 # best.zip of the run
+    python evaluate.py runs/mappo_dr_p0.5_s0_...                 # best.safetensors of the run
     python evaluate.py runs/a runs/b --trials 3 --episodes 1000   # the paper's protocol
-    python evaluate.py runs/a/checkpoints/ep_0000100.zip --gif a.gif
+    python evaluate.py runs/a/checkpoints/ep_0000100.safetensors --gif a.gif
     python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
 
 Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of

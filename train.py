@@ -11,6 +11,7 @@ Budgets and frequencies are in episodes (18 s = 180 decisions of one env copy).
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,15 @@ import yaml
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams, default_hyperparams
 from sb3_diffrew.rewards import REWARDS, RewardConfig
-from sb3_diffrew.run import RunConfig, default_run_name, find_run_dir, load_config, record_command
+from sb3_diffrew.run import (
+    RunConfig,
+    default_run_name,
+    find_run_dir,
+    load_config,
+    lock_run_dir,
+    record_command,
+    save_config,
+)
 
 DEFAULT_EPISODES = 1000  # about 10 minutes of MAPPO on 2 cores (see README)
 
@@ -32,7 +41,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--reward", choices=sorted(REWARDS), default="dr", help="reward function")
     p.add_argument("--penetration", type=float, default=0.5, help="CAV share of inserted vehicles, in [0, 1]")
     p.add_argument("--flow-per-lane", type=float, default=250.0, help="inflow in veh/h/lane")
-    p.add_argument("--episodes", type=int, default=DEFAULT_EPISODES, help="training budget in episodes")
+    p.add_argument("--episodes", type=int, default=None,
+                   help=f"training budget in episodes (default {DEFAULT_EPISODES}; with --resume: "
+                        "a new, longer budget)")
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, torch and numpy")
     p.add_argument("--n-envs", type=int, default=4,
                    help="env copies, one worker process each (4 measured fastest on 2 cores)")
@@ -83,17 +94,67 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     reward_config = RewardConfig.from_dict(overrides["reward_config"]).to_dict()
     check_hyperparams(args.algo, overrides["hyperparams"])
     hyperparams = {**default_hyperparams(args.algo), **overrides["hyperparams"]}
-    for name in ("episodes", "n_envs"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)} must be >= 1")
+    episodes = DEFAULT_EPISODES if args.episodes is None else args.episodes
+    for name, value in (("episodes", episodes), ("n_envs", args.n_envs)):
+        if value < 1:
+            raise ValueError(f"--{name.replace('_', '-')}={value} must be >= 1")
+    if args.checkpoint_every < 0 or args.eval_every < 0:
+        raise ValueError("--checkpoint-every and --eval-every must be >= 0 (0: off)")
+    if args.eval_every > 0 and args.eval_episodes < 1:
+        raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
     if not 1 <= args.n_seats <= env["n_slots"]:
         raise ValueError(f"--n-seats={args.n_seats} is out of range: allowed is 1..n_slots "
                          f"({env['n_slots']})")
-    return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=args.episodes,
+    return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=episodes,
                      n_envs=args.n_envs, n_seats=args.n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, env=env,
                      reward_config=reward_config, hyperparams=hyperparams)
+
+
+RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "device", "save_replay"}
+
+
+def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """The options written on the command line (whatever their value), by dest name."""
+    quiet = copy.deepcopy(parser)
+    for action in quiet._actions:
+        action.default = argparse.SUPPRESS
+    return set(vars(quiet.parse_args(argv)))
+
+
+def check_run_name(name: str) -> None:
+    if not name or name in (".", "..") or "/" in name or "\\" in name or Path(name).is_absolute():
+        raise ValueError(f"--run-name={name!r} must be a plain folder name (no '/', '..' or "
+                         "absolute path): runs are written inside --run-dir")
+
+
+def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
+                argv: list[str]) -> tuple[RunConfig, Path]:
+    """(configuration, run folder) of a new or a resumed run; ValueError on bad input."""
+    if args.resume is None:
+        cfg = build_config(args)
+        if args.run_name is not None:
+            check_run_name(args.run_name)
+        if args.run_dir.exists() and not args.run_dir.is_dir():
+            raise ValueError(f"--run-dir {args.run_dir} is a file, not a folder")
+        run_dir = args.run_dir / (args.run_name or default_run_name(cfg))
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise ValueError(f"run folder {run_dir} exists already; use --resume {run_dir} "
+                             "to continue it or pick another --run-name")
+        return cfg, run_dir
+    ignored = given_options(parser, argv) - RESUME_FLAGS
+    if ignored:
+        flags = ", ".join(sorted("--" + name.replace("_", "-") for name in ignored))
+        raise ValueError(f"{flags} cannot change a resumed run (its config.yaml decides); "
+                         f"allowed with --resume: {sorted('--' + f.replace('_', '-') for f in RESUME_FLAGS)}")
+    run_dir = find_run_dir(args.resume)
+    cfg = load_config(run_dir)
+    if args.episodes is not None:
+        if args.episodes < 1:
+            raise ValueError(f"--episodes={args.episodes} must be >= 1")
+        cfg.episodes = args.episodes  # extend the budget of a resumed run (saved below)
+    return cfg, run_dir
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,31 +166,35 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.num_threads)
     try:
-        if args.resume is not None:
-            run_dir = find_run_dir(args.resume)
-            cfg = load_config(run_dir)
-            if "--episodes" in argv:
-                cfg.episodes = args.episodes  # extend the budget of a resumed run
-        else:
-            cfg = build_config(args)
-            run_dir = args.run_dir / (args.run_name or default_run_name(cfg))
-            if run_dir.exists() and any(run_dir.iterdir()):
-                raise ValueError(f"run folder {run_dir} exists already; use --resume {run_dir} "
-                                 "to continue it or pick another --run-name")
+        cfg, run_dir = resolve_run(args, parser, argv)
         from sb3_diffrew.training import resolve_device
 
         resolve_device(cfg.device)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = lock_run_dir(run_dir)
     except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))  # exit code 2, before anything starts
-    run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        parser.error(f"cannot use run folder: {err}")
     record_command(run_dir, "train.py", argv)
+    if args.resume is not None:
+        save_config(run_dir, cfg)  # a longer --episodes is part of the run from now on
+    from sb3_diffrew.persistence import UnsafeOrUnreadableModel
     from sb3_diffrew.training import train
 
+    resume: bool | Path = False
+    if args.resume is not None:
+        resume = args.resume if args.resume.is_file() else True
     try:
-        final = train(cfg, run_dir, resume=args.resume is not None,
-                      show_progress=not args.no_progress, save_replay=args.save_replay)
+        final = train(cfg, run_dir, resume=resume, show_progress=not args.no_progress,
+                      save_replay=args.save_replay)
     except KeyboardInterrupt:
         return 130
+    except (UnsafeOrUnreadableModel, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        lock.close()
     print(f"\nrun folder: {run_dir}\nfinal model: {final}\n"
           f"evaluate it with:\n  python evaluate.py {run_dir}")
     return 0

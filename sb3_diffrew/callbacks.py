@@ -20,8 +20,10 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from .algos import save_model_file, save_replay_file
 from .metrics import METRIC_NAMES
-from .run import checkpoint_path, model_suffix, save_sidecar
+from .persistence import REPLAY_FILE
+from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
 
 TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"), ("time/", "charts/"))
 
@@ -148,22 +150,16 @@ class CheckpointSaver(BaseCallback):
 
     def save(self, episodes: int) -> Path:
         self._last = episodes
-        path = checkpoint_path(self.run_dir, episodes, model_suffix(self.model))
+        path = checkpoint_path(self.run_dir, episodes)
         path.parent.mkdir(parents=True, exist_ok=True)
+        if self.save_replay:  # before the model: a checkpoint never points at an older buffer
+            save_replay_file(self.model, self.run_dir / REPLAY_FILE)
         save_model(self.model, path, episodes, self.episode_log.last_reward_state)
-        if self.save_replay and hasattr(self.model, "save_replay_buffer"):
-            self.model.save_replay_buffer(self.run_dir / replay_file(self.model))
         return path
 
 
-def replay_file(model) -> str:
-    return getattr(model, "REPLAY_FILE", "replay_buffer.pkl")
-
-
 def save_model(model, path: Path, episodes: int, reward_state: dict[str, float]) -> None:
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    model.save(tmp)
-    tmp.replace(path)  # a kill mid-save never leaves a truncated checkpoint behind
+    save_model_file(model, path)  # atomic: a kill mid-save never leaves half a checkpoint
     save_sidecar(path, {"episodes": episodes, "reward_state": reward_state,
                         "num_timesteps": int(model.num_timesteps)})
 
@@ -202,7 +198,7 @@ class GreedyEvaluator(BaseCallback):
         score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), mean_return)
         if score > self.best:
             self.best = score
-            best = self.run_dir / f"best{model_suffix(self.model)}"
+            best = self.run_dir / f"best{MODEL_SUFFIX}"
             save_model(self.model, best, ep, self.episode_log.last_reward_state)
         return metrics
 

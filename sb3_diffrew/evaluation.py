@@ -11,8 +11,9 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from .algos import algo_class, default_hyperparams, make_algo_env
+from .algos import default_hyperparams, load_model_file, make_algo_env
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
+from .persistence import UnsafeOrUnreadableModel
 from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, named_model
 
 
@@ -24,7 +25,7 @@ def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
     """(run folder, model file) for a run folder (best, else final, else latest) or a file."""
     target = Path(target)
     if not target.exists():
-        raise CheckpointError(f"{target} does not exist: give a run folder or a checkpoint .zip")
+        raise CheckpointError(f"{target} does not exist: give a run folder or a checkpoint .safetensors")
     run_dir = find_run_dir(target)
     if target.is_file():
         return run_dir, target
@@ -34,21 +35,19 @@ def resolve_checkpoint(target: Path) -> tuple[Path, Path]:
             return run_dir, path
     latest = latest_checkpoint(run_dir)
     if latest is None:
-        raise CheckpointError(f"{run_dir} holds no model (best.zip, final.zip or checkpoints/)")
+        raise CheckpointError(f"{run_dir} holds no model "
+                              "(best.safetensors, final.safetensors or checkpoints/)")
     return run_dir, latest
 
 
 def load_checked_model(cfg: RunConfig, path: Path, venv):
-    """The model at ``path``, checked against the VecEnv it will drive."""
+    """The model at ``path`` rebuilt for the VecEnv it will drive (nothing is unpickled)."""
+    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     try:
-        model = algo_class(cfg.algo).load(path, device="cpu")
-    except Exception as err:  # noqa: BLE001 - any failure to read is reported the same way
+        model = load_model_file(cfg.algo, path, venv, hp, venv.episode_steps, venv.n_seats,
+                                cfg.seed, "cpu")
+    except UnsafeOrUnreadableModel as err:
         raise CheckpointError(f"cannot load {cfg.algo} checkpoint {path}: {err}") from err
-    shape, expected = tuple(model.observation_space.shape), tuple(venv.observation_space.shape)
-    if shape != expected:
-        raise CheckpointError(
-            f"{path} was trained for observations of shape {shape}, but this env configuration "
-            f"gives {expected}: check max_neighbours, n_seats and the env settings")
     trained = getattr(model, "n_slots", venv.n_seats)  # QMIX's mixer is sized by the seats
     if trained != venv.n_seats:
         raise CheckpointError(f"{path} was trained with n_seats={trained}, the env has {venv.n_seats}")

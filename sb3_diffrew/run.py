@@ -3,14 +3,14 @@
 ``runs/<algo>_<reward>_p<pen>_s<seed>_<time>/`` holds ``config.yaml`` (everything needed to
 rebuild the env and the model), ``command.txt`` (every command that wrote to the run),
 ``tb/`` (TensorBoard events), ``checkpoints/`` (periodic, with their reward state),
-``best.zip``, ``final.zip`` and ``progress.csv`` (one row per training episode).
+``best.safetensors``, ``final.safetensors`` (no pickle: see ``persistence``) and
+``progress.csv`` (one row per training episode).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import re
 import shlex
 import sys
 import time
@@ -77,40 +77,48 @@ def load_config(run_dir: Path) -> RunConfig:
     return RunConfig.from_dict(yaml.safe_load(path.read_text()))
 
 
+def lock_run_dir(run_dir: Path):
+    """An exclusive lock on the run folder for this process's lifetime (close the returned
+    file to release it); ValueError when another training holds it."""
+    import fcntl
+
+    fh = open(Path(run_dir) / ".lock", "w")  # noqa: SIM115 - held open on purpose
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise ValueError(f"run folder {run_dir} is in use by another training "
+                         "(wait for it to end, or pick another --run-name)") from None
+    return fh
+
+
 def record_command(run_dir: Path, script: str, argv: list[str]) -> None:
     with open(run_dir / "command.txt", "a") as fh:
         fh.write(shlex.join([sys.executable, script, *argv]) + "\n")
 
 
-MODEL_SUFFIXES = (".zip", ".safetensors")  # SB3 algorithms, QMIX
+MODEL_SUFFIX = ".safetensors"  # every algorithm (sb3_diffrew.persistence)
 
 
-def model_suffix(model) -> str:
-    return getattr(model, "MODEL_SUFFIX", ".zip")
+def checkpoint_path(run_dir: Path, episodes: int) -> Path:
+    return Path(run_dir) / CHECKPOINT_DIR / f"ep_{episodes:07d}{MODEL_SUFFIX}"
 
 
-def checkpoint_path(run_dir: Path, episodes: int, suffix: str = ".zip") -> Path:
-    return Path(run_dir) / CHECKPOINT_DIR / f"ep_{episodes:07d}{suffix}"
+def checkpoints(run_dir: Path) -> list[Path]:
+    """The run's periodic checkpoints, oldest first (temporary files of a save excluded)."""
+    return sorted(p for p in (Path(run_dir) / CHECKPOINT_DIR).glob(f"ep_*{MODEL_SUFFIX}")
+                  if ".tmp" not in p.name)
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    found = sorted(p for p in (Path(run_dir) / CHECKPOINT_DIR).glob("ep_*")
-                   if p.suffix in MODEL_SUFFIXES and ".tmp" not in p.name)
+    found = checkpoints(run_dir)
     return found[-1] if found else None
 
 
 def named_model(run_dir: Path, name: str) -> Path | None:
-    """``best`` or ``final`` model file of a run, whatever the algorithm's file format."""
-    for suffix in MODEL_SUFFIXES:
-        path = Path(run_dir) / f"{name}{suffix}"
-        if path.exists():
-            return path
-    return None
-
-
-def checkpoint_episodes(path: Path) -> int:
-    match = re.search(r"ep_(\d+)", Path(path).name)
-    return int(match.group(1)) if match else 0
+    """``best`` or ``final`` model file of a run."""
+    path = Path(run_dir) / f"{name}{MODEL_SUFFIX}"
+    return path if path.exists() else None
 
 
 def save_sidecar(model_path: Path, data: dict[str, Any]) -> None:

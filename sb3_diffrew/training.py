@@ -3,22 +3,17 @@
 from __future__ import annotations
 
 import signal
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from .algos import algo_class, build_model, default_hyperparams, make_algo_env
-from .callbacks import (
-    CheckpointSaver,
-    EpisodeLogger,
-    GreedyEvaluator,
-    NamespacedTensorBoard,
-    replay_file,
-    save_model,
-)
-from .run import RunConfig, latest_checkpoint, load_sidecar, model_suffix, named_model, save_config
+from .algos import build_model, default_hyperparams, load_model_file, make_algo_env
+from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, save_model
+from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
+from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
 
 EVAL_SEED_OFFSET = 10_000
 
@@ -45,44 +40,59 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
     raise _Terminate()
 
 
-def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bool = True,
+def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progress: bool = True,
           save_replay: bool = False) -> Path:
-    """Train (or continue) the run in ``run_dir``; returns the final model's path."""
+    """Train (or continue) the run in ``run_dir``; returns the final model's path.
+
+    ``resume``: True continues from the newest readable checkpoint (an unreadable one is
+    skipped with a warning), a path continues from that checkpoint. Whatever fails after the
+    env's workers started, they are closed; a failure inside ``learn()`` first writes a
+    checkpoint."""
     run_dir = Path(run_dir)
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
-    start_episode = 0
-    if resume:
-        ckpt = latest_checkpoint(run_dir)
-        if ckpt is None:
-            venv.close()
-            raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
-        side = load_sidecar(ckpt)
-        model = algo_class(cfg.algo).load(ckpt, env=venv, device=device)
-        replay = run_dir / replay_file(model)
-        if replay.exists() and hasattr(model, "load_replay_buffer"):
-            model.load_replay_buffer(replay)
-        start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
-        if side.get("reward_state"):
-            venv.set_options({"reward_state": side["reward_state"]})
-        venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
-    else:
-        save_config(run_dir, cfg)
-        model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
-                            cfg.seed, device)
-    tb_dir = run_dir / "tb"
-    tb_dir.mkdir(parents=True, exist_ok=True)
-    model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir))]))
-    episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
-                                hyperparams_markdown(cfg, hp), show_progress)
-    saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
-                            save_replay=cfg.algo == "madqn" or save_replay)
-    evaluator = GreedyEvaluator(
-        run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every, cfg.eval_episodes, episode_log)
-    remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
+    evaluator = None
+    try:
+        start_episode = 0
+        if resume:
+            model, side = _resume_model(cfg, hp, run_dir, venv, device, resume)
+            start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
+            trim_progress(run_dir, start_episode)  # rows past the checkpoint would come twice
+            if side.get("reward_state"):
+                venv.set_options({"reward_state": side["reward_state"]})
+            venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
+        else:
+            save_config(run_dir, cfg)
+            model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
+                                cfg.seed, device)
+        tb_dir = run_dir / "tb"
+        tb_dir.mkdir(parents=True, exist_ok=True)
+        model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir))]))
+        episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
+                                    hyperparams_markdown(cfg, hp), show_progress)
+        saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
+                                save_replay=cfg.algo == "madqn" or save_replay)
+        evaluator = GreedyEvaluator(
+            run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every, cfg.eval_episodes, episode_log)
+        remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
+        _learn(model, remaining, resume, episode_log, saver, evaluator, run_dir)
+        saver.save(episode_log.episodes)
+        final = run_dir / f"final{MODEL_SUFFIX}"
+        save_model(model, final, episode_log.episodes, episode_log.last_reward_state)
+        if named_model(run_dir, "best") is None:
+            save_model(model, run_dir / f"best{MODEL_SUFFIX}", episode_log.episodes,
+                       episode_log.last_reward_state)
+        return final
+    finally:
+        if evaluator is not None:
+            evaluator._on_training_end()
+        venv.close()
+
+
+def _learn(model, remaining: int, resume, episode_log, saver, evaluator, run_dir: Path) -> None:
     previous = signal.signal(signal.SIGTERM, _raise_terminate)
     try:
         model.learn(total_timesteps=remaining, callback=[episode_log, saver, evaluator],
@@ -91,19 +101,59 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool = False, show_progress: bo
         path = saver.save(episode_log.episodes)
         print(f"\ninterrupted: checkpoint {path} written; continue with --resume {run_dir}")
         raise KeyboardInterrupt from None
+    except Exception:
+        path = saver.save(episode_log.episodes)
+        print(f"\ntraining failed: checkpoint {path} written before the error below")
+        raise
     finally:
         signal.signal(signal.SIGTERM, previous)
         if episode_log.bar is not None:
             episode_log._on_training_end()
-        evaluator._on_training_end()
-        venv.close()
-    saver.save(episode_log.episodes)
-    suffix = model_suffix(model)
-    final = run_dir / f"final{suffix}"
-    save_model(model, final, episode_log.episodes, episode_log.last_reward_state)
-    if named_model(run_dir, "best") is None:
-        save_model(model, run_dir / f"best{suffix}", episode_log.episodes, episode_log.last_reward_state)
-    return final
+
+
+def _resume_model(cfg: RunConfig, hp: dict[str, Any], run_dir: Path, venv, device: str,
+                  resume: bool | Path):
+    """(model, sidecar) from the checkpoint asked for, or from the newest readable one."""
+    candidates = [Path(resume)] if isinstance(resume, Path) and resume.is_file() else \
+        list(reversed(checkpoints(run_dir)))
+    if not candidates:
+        raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
+    env_cfg = cfg.env_config
+    for ckpt in candidates:
+        try:
+            model = load_model_file(cfg.algo, ckpt, venv, hp, env_cfg.episode_steps, cfg.n_seats,
+                                    cfg.seed, device)
+            replay = run_dir / REPLAY_FILE
+            if replay.exists() and cfg.algo in ("madqn", "qmix"):
+                if cfg.algo == "qmix":
+                    model.load_replay_buffer(replay)
+                else:
+                    load_replay(model.replay_buffer, replay)
+        except UnsafeOrUnreadableModel as err:
+            if len(candidates) == 1:
+                raise
+            warnings.warn(f"skipping checkpoint {ckpt.name}: {err}", RuntimeWarning, stacklevel=2)
+            continue
+        print(f"resuming from {ckpt}")
+        return model, load_sidecar(ckpt)
+    raise UnsafeOrUnreadableModel(f"no readable checkpoint in {run_dir / 'checkpoints'}")
+
+
+def trim_progress(run_dir: Path, episodes: int) -> None:
+    """Drop ``progress.csv`` rows past ``episodes`` (written after the checkpoint resumed from)."""
+    path = run_dir / "progress.csv"
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    if not lines:
+        return
+    kept = [lines[0]] + [line for line in lines[1:]
+                         if line.strip() and line.split(",", 1)[0].isdigit()
+                         and int(line.split(",", 1)[0]) <= episodes]
+    if len(kept) != len(lines):
+        tmp = path.with_suffix(".csv.tmp")
+        tmp.write_text("".join(kept))
+        tmp.replace(path)
 
 
 def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int):

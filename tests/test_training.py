@@ -103,11 +103,11 @@ def test_evaluate_reports_missing_corrupt_and_mismatched_checkpoints(tmp_path, c
     run = run_train(tmp_path, "mappo", "dr", episodes=2)
     assert evaluate.main([str(tmp_path / "nothing"), "--no-progress"]) == 2
     assert "does not exist" in capsys.readouterr().err
-    bad = run / "checkpoints" / "ep_9999999.zip"
+    bad = run / "checkpoints" / "ep_9999999.safetensors"
     bad.write_bytes(b"garbage")
     assert evaluate.main([str(bad), "--no-progress"]) == 2
     err = capsys.readouterr().err
-    assert "cannot load" in err and "ep_9999999.zip" in err
+    assert "cannot load" in err and "ep_9999999.safetensors" in err
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     cfg["env"]["max_neighbours"] = 3
     (run / "config.yaml").write_text(yaml.safe_dump(cfg))

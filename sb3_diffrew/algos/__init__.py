@@ -127,6 +127,58 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
     return venv
 
 
+def algo_name(model) -> str:
+    from ..qmix import QMIX
+    from .madqn import MADQN
+    from .mappo import MAPPO
+
+    for name, cls in (("mappo", MAPPO), ("madqn", MADQN), ("qmix", QMIX)):
+        if isinstance(model, cls):
+            return name
+    raise TypeError(f"{type(model).__name__} is not one of {ALGO_NAMES}")
+
+
+def save_model_file(model, path) -> None:
+    """One ``.safetensors`` file for every algorithm (see :mod:`sb3_diffrew.persistence`)."""
+    from ..persistence import save_sb3_model
+
+    algo = algo_name(model)
+    if algo == "qmix":
+        model.save(path)
+    else:
+        save_sb3_model(model, path, algo)
+
+
+def save_replay_file(model, path) -> None:
+    from ..persistence import save_replay
+
+    if algo_name(model) == "qmix":
+        model.save_replay_buffer(path)
+    else:
+        save_replay(model.replay_buffer, path)
+
+
+def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
+                    seed: int, device: str):
+    """The model at ``path`` rebuilt for ``venv``; unpickles nothing. Raises
+    :class:`~sb3_diffrew.persistence.UnsafeOrUnreadableModel` for a file it cannot use."""
+    from ..persistence import UnsafeOrUnreadableModel, load_sb3_model, read_metadata
+
+    meta = read_metadata(path)  # refuses .zip and damaged files before anything is built
+    if algo == "qmix":
+        from ..qmix import QMIX
+
+        try:
+            return QMIX.load(path, env=venv, device=device)
+        except ValueError as err:
+            raise UnsafeOrUnreadableModel(str(err)) from err
+    if meta.get("algo") != algo:
+        raise UnsafeOrUnreadableModel(f"{path} holds a {meta.get('algo')!r} model, not {algo!r}")
+    model = build_model(algo, venv, hp, episode_steps, n_seats, seed, device)
+    load_sb3_model(model, path, algo)
+    return model
+
+
 def algo_class(algo: str):
     if algo == "mappo":
         from .mappo import MAPPO

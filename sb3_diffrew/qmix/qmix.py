@@ -16,16 +16,16 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 
+from ..persistence import atomic_save_file, load_optimizer, optimizer_tensors
 from .buffer import EpisodeBuffer
 from .policies import QMixer, RNNAgent
 
 FORMAT = "sb3-diffrew-qmix-v1"
-MODEL_SUFFIX = ".safetensors"
 KEEP_HOLD = 4
 
 
@@ -58,8 +58,6 @@ class QMIX:
     :param device: ``cpu``, ``cuda`` or ``auto``
     """
 
-    MODEL_SUFFIX = MODEL_SUFFIX
-    REPLAY_FILE = "replay_buffer.npz"
 
     def __init__(self, env=None, learning_rate: float = 3e-4, gamma: float = 0.98,
                  batch_size: int = 32, buffer_size: int = 550, learning_starts_episodes: int = 32,
@@ -347,16 +345,13 @@ class QMIX:
                                ("target_agent", self.target_agent), ("target_mixer", self.target_mixer)):
             tensors.update({f"{prefix}.{k}": v.detach().cpu().contiguous()
                             for k, v in module.state_dict().items()})
-        optim = self.optim.state_dict()
-        for pid, pstate in optim["state"].items():
-            for key, value in pstate.items():
-                tensors[f"optim.{pid}.{key}"] = th.as_tensor(value).detach().cpu().reshape(-1) \
-                    if not th.is_tensor(value) or value.dim() == 0 else value.detach().cpu().contiguous()
+        optim, groups = optimizer_tensors(self.optim, "optim")
+        tensors.update(optim)
         meta = {"format": FORMAT, "hparams": json.dumps(self.hparams), "dims": json.dumps(self.dims),
                 "counters": json.dumps({"num_timesteps": self.num_timesteps, "episodes": self.episodes,
                                         "n_updates": self.n_updates}),
-                "optim_groups": json.dumps(optim["param_groups"])}
-        save_file(tensors, str(path), metadata=meta)
+                "optim_groups": groups}
+        atomic_save_file(tensors, Path(path), meta)
 
     @classmethod
     def load(cls, path: str | Path, env=None, device: str = "cpu", **_: Any) -> QMIX:
@@ -382,12 +377,7 @@ class QMIX:
                 module.load_state_dict(own)
             except RuntimeError as err:
                 raise ValueError(f"{path}: {prefix} weights do not fit the network: {err}") from err
-        state: dict[int, dict[str, th.Tensor]] = {}
-        for key, value in tensors.items():
-            if key.startswith("optim."):
-                _, pid, name = key.split(".", 2)
-                state.setdefault(int(pid), {})[name] = value.reshape(()) if name == "step" else value
-        model.optim.load_state_dict({"state": state, "param_groups": json.loads(meta["optim_groups"])})
+        load_optimizer(model.optim, tensors, "optim", meta["optim_groups"])
         counters = json.loads(meta["counters"])
         model.num_timesteps, model.episodes = counters["num_timesteps"], counters["episodes"]
         model.n_updates = counters["n_updates"]

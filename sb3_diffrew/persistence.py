@@ -1,0 +1,142 @@
+"""Model files that load without unpickling anything.
+
+SB3's ``.zip`` keeps the model's attributes cloudpickled in its ``data`` entry, so opening a
+run folder someone else made would run any code they put there. Every algorithm here saves
+one ``.safetensors`` file instead: the network weights and optimiser tensors as plain tensors,
+and in the file's string metadata (JSON) the optimiser's parameter groups and the counters
+(time steps, updates, exploration). Loading rebuilds the model from the run's
+``config.yaml`` (read with ``yaml.safe_load``) and the VecEnv it will drive, then fills in
+the tensors. Replay buffers are ``.npz`` files read with ``allow_pickle=False``.
+
+A legacy ``.zip`` (made before this format) is refused with a message, never opened.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+FORMAT = "sb3-diffrew-model-v1"
+MODEL_SUFFIX = ".safetensors"
+REPLAY_FILE = "replay_buffer.npz"
+# Counters of SB3's algorithms that decide how training goes on after a resume.
+SB3_COUNTERS = ("num_timesteps", "_n_updates", "_episode_num", "_n_calls", "exploration_rate")
+
+
+class UnsafeOrUnreadableModel(ValueError):
+    """A model file that is not ours, is damaged, or would need pickle to load."""
+
+
+def atomic_save_file(tensors: dict[str, th.Tensor], path: Path, metadata: dict[str, str]) -> None:
+    """safetensors ``save_file`` through a temporary file, so a kill never leaves half a file."""
+    path = Path(path)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    save_file(tensors, str(tmp), metadata=metadata)
+    os.replace(tmp, path)
+
+
+def optimizer_tensors(optimizer: th.optim.Optimizer, prefix: str) -> tuple[dict[str, th.Tensor], str]:
+    """An optimiser's state as flat tensors plus its parameter groups as JSON."""
+    state = optimizer.state_dict()
+    tensors = {}
+    for pid, pstate in state["state"].items():
+        for key, value in pstate.items():
+            value = th.as_tensor(value).detach().cpu()
+            tensors[f"{prefix}.{pid}.{key}"] = value.reshape(-1) if value.dim() == 0 else value.contiguous()
+    return tensors, json.dumps(state["param_groups"])
+
+
+def load_optimizer(optimizer: th.optim.Optimizer, tensors: dict[str, th.Tensor], prefix: str,
+                   groups_json: str) -> None:
+    state: dict[int, dict[str, th.Tensor]] = {}
+    for key, value in tensors.items():
+        if key.startswith(prefix + "."):
+            pid, name = key[len(prefix) + 1:].split(".", 1)
+            state.setdefault(int(pid), {})[name] = value.reshape(()) if name == "step" else value
+    optimizer.load_state_dict({"state": state, "param_groups": json.loads(groups_json)})
+
+
+def read_metadata(path: Path) -> dict[str, str]:
+    path = Path(path)
+    if path.suffix == ".zip":
+        raise UnsafeOrUnreadableModel(
+            f"{path} is an SB3 .zip (the format before sb3-diffrew-model-v1): loading it would "
+            "unpickle code from the file, so it is refused; retrain, or convert it yourself if "
+            "you trust its origin")
+    try:
+        with safe_open(str(path), framework="pt") as fh:
+            return dict(fh.metadata() or {})
+    except Exception as err:  # noqa: BLE001 - a damaged file of any kind reads the same
+        raise UnsafeOrUnreadableModel(f"{path} is not a readable model file: {err}") from err
+
+
+def save_sb3_model(model, path: Path, algo: str) -> None:
+    """An SB3 algorithm (MAPPO, MADQN) as one safetensors file."""
+    tensors = {f"policy.{k}": v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
+    optim, groups = optimizer_tensors(model.policy.optimizer, "optim")
+    tensors.update(optim)
+    counters = {name: getattr(model, name) for name in SB3_COUNTERS if hasattr(model, name)}
+    meta = {"format": FORMAT, "algo": algo, "optim_groups": groups,
+            "counters": json.dumps({k: float(v) if isinstance(v, float) else int(v)
+                                    for k, v in counters.items()}),
+            "obs_dim": str(int(model.observation_space.shape[0]))}
+    atomic_save_file(tensors, path, meta)
+
+
+def load_sb3_model(model, path: Path, algo: str) -> None:
+    """Fill a freshly built ``model`` with the weights, optimiser and counters at ``path``."""
+    meta = read_metadata(path)
+    if meta.get("format") != FORMAT or meta.get("algo") != algo:
+        raise UnsafeOrUnreadableModel(
+            f"{path} is not an sb3-diffrew {algo} model (format {meta.get('format')!r}, "
+            f"algo {meta.get('algo')!r})")
+    obs_dim = int(meta["obs_dim"])
+    if (obs_dim,) != tuple(model.observation_space.shape):
+        raise UnsafeOrUnreadableModel(
+            f"{path} was trained for observations of shape ({obs_dim},), but this env "
+            f"configuration gives {tuple(model.observation_space.shape)}: check max_neighbours, "
+            "n_seats and the env settings")
+    tensors = load_file(str(path), device=str(model.device))
+    policy = {k[len("policy."):]: v for k, v in tensors.items() if k.startswith("policy.")}
+    try:
+        model.policy.load_state_dict(policy)
+    except RuntimeError as err:
+        raise UnsafeOrUnreadableModel(f"{path}: the weights do not fit the network: {err}") from err
+    load_optimizer(model.policy.optimizer, tensors, "optim", meta["optim_groups"])
+    for name, value in json.loads(meta["counters"]).items():
+        setattr(model, name, value)
+
+
+def save_replay(buffer, path: Path) -> None:
+    """MADQN's replay buffer as ``.npz`` arrays (no pickle)."""
+    arrays = {name: getattr(buffer, name) for name in REPLAY_ARRAYS}
+    tmp = Path(path).with_name(Path(path).stem + ".tmp.npz")
+    np.savez(tmp, pos=np.array(buffer.pos), full=np.array(buffer.full), **arrays)
+    os.replace(tmp, path)
+
+
+def load_replay(buffer, path: Path) -> None:
+    try:
+        with np.load(Path(path), allow_pickle=False) as data:
+            for name in REPLAY_ARRAYS:
+                if data[name].shape != getattr(buffer, name).shape:
+                    raise UnsafeOrUnreadableModel(
+                        f"{path}: {name} has shape {data[name].shape}, the buffer "
+                        f"{getattr(buffer, name).shape}")
+                setattr(buffer, name, data[name].copy())
+            buffer.pos, buffer.full = int(data["pos"]), bool(data["full"])
+    except (OSError, KeyError, ValueError) as err:
+        if isinstance(err, UnsafeOrUnreadableModel):
+            raise
+        raise UnsafeOrUnreadableModel(f"{path} is not a readable replay buffer: {err}") from err
+
+
+REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts",
+                 "next_action_masks")
+
