@@ -12,6 +12,7 @@ continuing traffic. The paper uses 3 trials of 1000 episodes; the default here i
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -19,15 +20,34 @@ from rich.console import Console
 from rich.table import Table
 
 from sb3_diffrew.evaluation import CheckpointError, evaluate_run, table_frame
+from sb3_diffrew.run import latest_checkpoint, named_model
+
+
+def has_model(run: Path) -> bool:
+    return (named_model(run, "best") or named_model(run, "final") or latest_checkpoint(run)) is not None
 
 
 def latest_run(root: Path) -> Path:
-    runs = sorted((p for p in root.glob("*") if (p / "config.yaml").exists()),
+    """The newest run folder that holds a model (a run that failed before its first
+    checkpoint is skipped)."""
+    runs = sorted((p for p in root.glob("*") if (p / "config.yaml").exists() and has_model(p)),
                   key=lambda p: (p / "config.yaml").stat().st_mtime)
     if not runs:
-        print(f"error: no run folder in {root}/ (train one with python train.py)", file=sys.stderr)
+        print(f"error: no run folder with a model in {root}/ (train one with python train.py)",
+              file=sys.stderr)
         raise SystemExit(2)
     return runs[-1]
+
+
+def check_gif_path(path: Path) -> None:
+    """A GIF path that cannot be written is found before the evaluation, not after it."""
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"--gif {path}: the file name must end in .gif")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"--gif {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"--gif {path}: not writable")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,6 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.num_threads)
     if args.trials < 1 or args.episodes < 1:
         p.error("--trials and --episodes must be >= 1")
+    if args.gif is not None:
+        try:
+            check_gif_path(args.gif)
+        except ValueError as err:
+            p.error(str(err))
     overrides = {k: v for k, v in (("penetration", args.penetration),
                                    ("flow_per_lane", args.flow_per_lane)) if v is not None}
     rows = []
@@ -73,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     Console(width=160).print(table)
     for row in rows:
         print(f"collisions per CAV [{row['run']}]: {row['collisions_per_cav_mean']:.3f}"
-              f"±{row['collisions_per_cav_std']:.3f}; tables in {Path(row['checkpoint']).parent}")
+              f"±{row['collisions_per_cav_std']:.3f}; tables in {row['tables']}")
     if args.plot is not None:
         from sb3_diffrew.plot import plot_runs
 

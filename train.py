@@ -75,7 +75,10 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
         if "=" not in item:
             raise ValueError(f"--set {item!r}: expected KEY=VALUE")
         key, raw = item.split("=", 1)
-        value = yaml.safe_load(raw)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as err:
+            raise ValueError(f"--set {item!r}: the value is not valid YAML ({err})") from None
         if key.startswith("env."):
             out["env"][key[4:]] = value
         elif key.startswith("reward."):

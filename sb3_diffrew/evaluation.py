@@ -117,10 +117,6 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     finally:
         bar.close()
         venv.close()
-    if gif is not None and frames:
-        import imageio.v2 as imageio
-
-        imageio.mimsave(gif, frames, duration=env_cfg.step_length, loop=0)
     row: dict[str, Any] = {"run": run_dir.name, "checkpoint": str(path), "algo": cfg.algo,
                            "reward": cfg.reward, "penetration": env_cfg.penetration,
                            "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
@@ -130,7 +126,12 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
         row[f"{name}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
         row[f"{name}_std"] = float(np.nanstd(values)) if np.isfinite(values).any() else math.nan
     row["return_mean"] = float(np.mean([r.mean_return for r in results]))
-    write_tables(run_dir / "eval", [row])
+    row["tables"] = str(run_dir / "eval")
+    write_tables(run_dir / "eval", [row])  # the tables first: a failing GIF never loses them
+    if gif is not None and frames:
+        import imageio.v2 as imageio
+
+        imageio.mimsave(gif, frames, duration=env_cfg.step_length, loop=0)
     return row
 
 

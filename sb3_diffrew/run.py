@@ -58,7 +58,10 @@ class RunConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RunConfig:
         names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in names})
+        unknown = set(values) - names
+        if unknown:
+            raise ValueError(f"unknown run config keys {sorted(unknown)}; allowed are {sorted(names)}")
+        return cls(**values)
 
 
 def default_run_name(cfg: RunConfig) -> str:
@@ -74,7 +77,13 @@ def load_config(run_dir: Path) -> RunConfig:
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: {run_dir} is not a training run folder")
-    return RunConfig.from_dict(yaml.safe_load(path.read_text()))
+    try:
+        values = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path} is not valid YAML: {err}") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
+    return RunConfig.from_dict(values)
 
 
 def lock_run_dir(run_dir: Path):

@@ -196,6 +196,7 @@ class SeatedHighway:
         summary = {"team_return": self._return,
                    "occupied_share": self._seated_steps / max(1, self._steps * self.n_seats),
                    "unseated_share": self._unseated_steps / cav_steps if cav_steps else 0.0,
+                   "sumo_restarts": int(self.base.stats.get("sumo_restarts", 0)),
                    "components": dict(self._components), "metrics": self._metrics.summary(),
                    "raw_metrics": self._metrics.raw()}
         if self.reward is not None:

@@ -15,6 +15,7 @@ options reaching the env copies).
 from __future__ import annotations
 
 import multiprocessing as mp
+import traceback
 from collections.abc import Sequence
 from typing import Any
 
@@ -44,6 +45,8 @@ def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
                 break
     except (KeyboardInterrupt, EOFError):
         pass
+    except Exception:  # noqa: BLE001 - the learner raises it with this traceback
+        conn.send(("error", traceback.format_exc()))
     finally:
         env.close()
         conn.close()
@@ -81,7 +84,14 @@ class _RemoteCopy:
         self.conn.send(message)
 
     def recv(self) -> SeatStep:
-        return self.conn.recv()
+        try:
+            out = self.conn.recv()
+        except EOFError:
+            raise RuntimeError(f"env worker {self.process.pid} died (exit code "
+                               f"{self.process.exitcode})") from None
+        if isinstance(out, tuple):
+            raise RuntimeError(f"env worker {self.process.pid} failed:\n{out[1]}")
+        return out
 
     def close(self) -> None:
         try:

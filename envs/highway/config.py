@@ -6,7 +6,10 @@ import dataclasses
 from dataclasses import dataclass, fields
 from typing import Any
 
-BACKENDS = ("libsumo", "traci")
+from .validation import check_fields
+
+BACKENDS = ("auto", "libsumo", "traci")
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit signed integer
 RENDER_MODES = (None, "human", "rgb_array")
 OBJECTIVES = ("left", "straight", "right")
 
@@ -59,14 +62,19 @@ class HighwayConfig:
     """A CAV standing still (< 0.1 m/s) this many seconds is removed as ``stalled``."""
     cav_length: float = 5.0
     """Vehicle length of CAVs and HDVs in metres."""
-    backend: str = "libsumo"
-    """``libsumo`` (fast, one simulation per process) or ``traci`` (sockets, sumo-gui)."""
+    backend: str = "auto"
+    """``libsumo`` (fast, one simulation per process), ``traci`` (sockets, sumo-gui) or
+    ``auto``: libsumo while this process runs no other highway env, TraCI (with a notice) for
+    a second one, so two envs side by side (PettingZoo's seed test, a notebook) just work."""
     render_mode: str | None = None
     """``None``, ``human`` (sumo-gui via TraCI) or ``rgb_array`` (top-down image)."""
     sumo_seed: int | None = None
     """Seed used by ``reset()`` when SUMO was never started and no seed is given."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
+        if self.sumo_seed is not None and not 0 <= self.sumo_seed <= MAX_SEED:
+            raise ValueError(f"sumo_seed={self.sumo_seed!r} is out of range: allowed is 0..{MAX_SEED}")
         if self.n_lanes < 3:
             raise ValueError(
                 f"n_lanes={self.n_lanes!r} is out of range: allowed is >= 3 "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import bisect
 import functools
+import math
 import warnings
 from typing import Any
 
@@ -14,7 +15,7 @@ from pettingzoo import ParallelEnv
 from . import observation as ob
 from . import render as rd
 from . import sumo_backend
-from .config import OBJECTIVES, HighwayConfig
+from .config import MAX_SEED, OBJECTIVES, HighwayConfig
 from .scenario import EXIT_EDGES, ROAD, build_network, build_routes
 
 # TraCI variable ids (traci.constants): speed, road id, lane index, lane position.
@@ -79,6 +80,9 @@ class HighwayEnv(ParallelEnv):
         return self._act_space
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or not 0 <= seed <= MAX_SEED):
+            raise ValueError(f"seed={seed!r} is out of range: allowed is an integer in 0..{MAX_SEED}")
         if seed is not None or self._sumo is None:
             if seed is None:
                 seed = self.config.sumo_seed
@@ -96,13 +100,17 @@ class HighwayEnv(ParallelEnv):
                 {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live, strict=False))})
 
     def step(self, actions: dict[str, Any]):
-        if self._sumo is None:
-            raise RuntimeError("step() called before reset(): call reset() first")
+        self._require_started("step()")
+        if not isinstance(actions, dict):
+            raise TypeError(f"step() takes a dict agent -> action (PettingZoo's parallel API), "
+                            f"not {type(actions).__name__}")
         acting = self._live_slots()
         acts = self._validated_actions(actions, acting)
         last_rows = self._last_rows  # a slot whose vehicle leaves keeps its last observation
         prev = ([self._x[k] for k in acting], [self._lane[k] for k in acting],
                 [self._v[k] for k in acting])
+        goals = [self._goal[k] for k in acting]
+        lost = False
         try:
             lane_cmd = self._apply_actions(acting, acts)
             self._sumo.simulationStep()
@@ -111,7 +119,7 @@ class HighwayEnv(ParallelEnv):
             self._recover(err)
             lane_cmd = [0] * len(acting)
             # The lost vehicles' slots end by truncation (outcome ""), not by an exit.
-            exits, collided = {k: "" for k in acting}, 0
+            exits, collided, lost = {k: "" for k in acting}, 0, True
         self.episode_step += 1
         truncate_all = self.episode_step >= self.config.episode_steps
         live = self._live_slots()
@@ -135,13 +143,19 @@ class HighwayEnv(ParallelEnv):
                     observations[agent], rewards[agent] = obs[i], 0.0
                     terms[agent] = truncs[agent] = False
                     infos[agent] = self._slot_info(k, masks[i])
-        self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided)
+        self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided,
+                                             goals, lost)
         self.agents = [] if truncate_all else [
             self.possible_agents[k] for k in live if k not in exits
         ]
         return observations, rewards, terms, truncs, infos
 
+    def _require_started(self, what: str) -> None:
+        if self._sumo is None:
+            raise RuntimeError(f"{what} called before reset(): call reset() first")
+
     def state(self) -> np.ndarray:
+        self._require_started("state()")
         cfg = self.config
         per_slot = np.zeros((cfg.n_slots, 1 + ob.N_OWN), dtype=np.float32)
         live = self._live_slots()
@@ -156,6 +170,7 @@ class HighwayEnv(ParallelEnv):
 
     def action_masks(self) -> dict[str, np.ndarray]:
         """Masks of the live agents, as given in the last ``infos[agent]["action_mask"]``."""
+        self._require_started("action_masks()")
         return {self.possible_agents[k]: self._last_masks[k] for k in self._live_slots()}
 
     def add_vehicle(self, cav: bool, objective: str, lane: int, x: float, speed: float) -> str:
@@ -249,7 +264,7 @@ class HighwayEnv(ParallelEnv):
                 raise ValueError(f"unknown agent {agent!r}: allowed are {self.possible_agents}")
             try:
                 a_int = int(a)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):  # inf, nan, strings, None
                 a_int = -1
             if a_int != a or not 0 <= a_int < 9:
                 raise ValueError(f"action {a!r} for {agent} is outside Discrete(9): allowed is 0..8")
@@ -396,18 +411,24 @@ class HighwayEnv(ParallelEnv):
         # int8, PettingZoo's and Gymnasium's mask dtype (gymnasium 1.4's sample(mask=) checks it).
         return {"action_mask": mask.view(np.int8), "vehicle": self._slot_vid[k] or self._last_vid.get(k)}
 
-    def _empty_record(self) -> dict[str, Any]:
-        return self._make_record(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
-                                 np.zeros(0, dtype=np.int64), (np.zeros(0),) * 3, {}, 0)
+    def _make_record(self, acting, acts, lane_cmd, prev, exits, n_collided, goals=None,
+                     lost: bool = False) -> dict[str, Any]:
+        """The documented record of the last step (see the module docstring of highway_v0).
 
-    def _make_record(self, acting, acts, lane_cmd, prev, exits, n_collided) -> dict[str, Any]:
-        """The documented record of the last step (see the module docstring of highway_v0)."""
+        ``lost``: SUMO was restarted during the step and the acting vehicles are gone; their
+        last known state stands in for the new one (no motion, no gap), so rewards see neither
+        a jump to x = 0 nor a false penalty."""
         road, m = self._road, len(acting)
+        goals = [self._goal[k] for k in acting] if goals is None else goals
+        if lost:
+            now = (prev[0], prev[2], [math.nan] * m, prev[1])
+        else:
+            now = ([self._x[k] for k in acting], [self._v[k] for k in acting],
+                   [self._gap[k] for k in acting], [self._lane[k] for k in acting])
         # One array for all per-slot columns: a numpy call per column costs more than the data.
         cols = np.array([
-            prev[0], prev[2], [self._x[k] for k in acting], [self._v[k] for k in acting],
-            [self._gap[k] for k in acting], prev[1], [self._goal[k] for k in acting],
-            [self._lane[k] for k in acting], acts, lane_cmd, acting,
+            prev[0], prev[2], now[0], now[1], now[2], prev[1], goals, now[3], acts, lane_cmd,
+            acting,
         ], dtype=np.float64).reshape(11, m)
         x_prev, v_prev, x, v, gap = cols[:5]
         lane_prev, goal, lane, action, lane_change_cmd, slots = cols[5:].astype(np.int64)

@@ -8,7 +8,9 @@ clear error instead of silently hijacking it.
 
 from __future__ import annotations
 
+import os
 import uuid
+import warnings
 import weakref
 from pathlib import Path
 from typing import Any
@@ -17,6 +19,7 @@ from .config import HighwayConfig
 from .scenario import sumo_binary
 
 _libsumo_owner: weakref.ref | None = None
+TRACI_TIMEOUT_S = 60.0  # a step takes milliseconds; a minute without an answer is a dead SUMO
 
 
 def sumo_command(cfg: HighwayConfig, net: Path, routes: Path, seed: int, gui: bool) -> list[str]:
@@ -37,21 +40,41 @@ def sumo_command(cfg: HighwayConfig, net: Path, routes: Path, seed: int, gui: bo
     ] + (["--start", "--quit-on-end"] if gui else [])
 
 
+def _libsumo_taken_by_other(owner: object) -> bool:
+    current = _libsumo_owner() if _libsumo_owner is not None else None
+    return current is not None and current is not owner and getattr(current, "_sumo", None) is not None
+
+
 def start(cfg: HighwayConfig, owner: object, net: Path, routes: Path, seed: int) -> Any:
     """Start a simulation for ``owner`` and return its API handle."""
     gui = cfg.render_mode == "human"
+    if gui and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError("render_mode='human' runs sumo-gui, which needs a display: no DISPLAY "
+                           "is set (use render_mode='rgb_array' on a headless machine)")
     cmd = sumo_command(cfg, net, routes, seed, gui)
-    if cfg.backend == "traci" or gui:
+    backend = cfg.backend
+    if backend == "auto":
+        backend = "traci" if _libsumo_taken_by_other(owner) else "libsumo"
+        if backend == "traci":
+            warnings.warn("libsumo already runs another highway env in this process: this one "
+                          "uses TraCI (slower; backend='libsumo' in a worker process is faster)",
+                          RuntimeWarning, stacklevel=3)
+    if backend == "traci" or gui:
         import traci
 
         label = f"highway-{uuid.uuid4().hex[:12]}"
         traci.start(cmd, label=label)
-        return traci.getConnection(label)
+        conn = traci.getConnection(label)
+        # traci 1.28 has no timeout option: a stopped or hung SUMO would block step() forever.
+        # Narrow workaround: a timeout on the connection's socket (a private attribute).
+        sock = getattr(conn, "_socket", None)
+        if sock is not None:
+            sock.settimeout(TRACI_TIMEOUT_S)
+        return conn
     import libsumo
 
     global _libsumo_owner
-    current = _libsumo_owner() if _libsumo_owner is not None else None
-    if current is not None and current is not owner and getattr(current, "_sumo", None) is not None:
+    if _libsumo_taken_by_other(owner):
         raise RuntimeError(
             "libsumo allows one simulation per process and another highway env holds it: "
             "close() that env first, run this one in a worker process, or use backend='traci'"

@@ -6,6 +6,7 @@ here: SB3 counts ``num_timesteps`` in seat-steps (M seats x copies per vector st
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch as th
@@ -21,7 +22,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "gamma": 0.98,           # Table 2
         # rollout: 1 episode per env copy; with the default 4 copies an update sees 4 episodes,
         # as with the earlier 2 copies x 2 episodes (GAE stops at each episode's cut anyway)
-        "n_steps_episodes": 1,
+        "n_steps_episodes": 1.0,
         "batch_size": 256,       # occupied-slot samples per minibatch
         "n_epochs": 5,
         "gae_lambda": 0.95,
@@ -37,8 +38,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "gamma": 0.98,                # Table 2
         "buffer_size": 100_000,       # Table 2
         "batch_size": 32,             # Table 2
-        "target_update_episodes": 10,  # Table 2
-        "learning_starts_episodes": 2,
+        "target_update_episodes": 10.0,  # Table 2
+        "learning_starts_episodes": 2.0,
         "train_freq": 2,              # vector steps between updates (4 copies: 8 env steps)
         "gradient_steps": 1,
         "exploration_initial_eps": 1.0,
@@ -58,11 +59,52 @@ def default_hyperparams(algo: str) -> dict[str, Any]:
     return dict(DEFAULTS[algo])
 
 
+# (low, high, low inclusive) per hyperparameter name, whatever the algorithm.
+RANGES: dict[str, tuple[float, float, bool]] = {
+    "learning_rate": (0.0, 1.0, False), "gamma": (0.0, 1.0, False), "gae_lambda": (0.0, 1.0, True),
+    "clip_range": (0.0, 10.0, False), "ent_coef": (0.0, 10.0, True), "vf_coef": (0.0, 10.0, True),
+    "max_grad_norm": (0.0, 1e9, False), "grad_clip": (0.0, 1e9, False),
+    "n_steps_episodes": (0.0, 1e6, False), "n_epochs": (1, 1e6, True),
+    "batch_size": (2, 1e9, True),  # a one-sample minibatch turns PPO's advantages into NaN
+    "buffer_size": (1, 1e9, True), "target_update_episodes": (0.0, 1e9, False),
+    "learning_starts_episodes": (0.0, 1e9, True), "train_freq": (1, 1e9, True),
+    "gradient_steps": (1, 1e9, True), "exploration_initial_eps": (0.0, 1.0, True),
+    "exploration_final_eps": (0.0, 1.0, True), "exploration_fraction": (0.0, 1.0, False),
+    "epsilon_start": (0.0, 1.0, True), "epsilon_finish": (0.0, 1.0, True),
+    "epsilon_anneal_episodes": (1, 1e9, True), "hidden_dim": (1, 1e6, True),
+    "mixer_embed_dim": (1, 1e6, True), "hypernet_dim": (1, 1e6, True),
+    "rmsprop_alpha": (0.0, 1.0, False), "rmsprop_eps": (0.0, 1.0, False),
+    "td_lambda": (0.0, 1.0, True), "updates_per_episode": (1, 1e6, True),
+}
+
+
 def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
-    unknown = set(hp) - set(default_hyperparams(algo))
+    """Unknown names, wrong types (by the default's type) and values out of range raise a
+    ValueError naming the parameter and what is allowed."""
+    defaults = default_hyperparams(algo)
+    unknown = set(hp) - set(defaults)
     if unknown:
         raise ValueError(f"unknown {algo} hyperparameters {sorted(unknown)}; "
-                         f"allowed are {sorted(default_hyperparams(algo))}")
+                         f"allowed are {sorted(defaults)}")
+    for name, value in hp.items():
+        default = defaults[name]
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        elif isinstance(default, list):
+            ok = isinstance(value, list) and all(isinstance(v, int) and v > 0 for v in value)
+        else:
+            ok = isinstance(value, type(default))
+        if not ok:
+            raise ValueError(f"{name}={value!r} must be of the type of its default {default!r}")
+        if name in RANGES:
+            low, high, inclusive = RANGES[name]
+            if not ((value >= low if inclusive else value > low) and value <= high):
+                bracket = "[" if inclusive else "("
+                raise ValueError(f"{name}={value!r} is out of range: allowed is {bracket}{low}, {high}]")
 
 
 def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
@@ -71,6 +113,9 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats
     steps_per_episode = episode_steps * n_seats  # seat-steps of one copy's episode
     if algo == "mappo":
         from .mappo import MAPPO
+
+        if int(hp["n_steps_episodes"] * episode_steps) < 1:
+            raise ValueError(f"n_steps_episodes={hp['n_steps_episodes']!r} gives rollouts of no step")
 
         policy: Any = "MlpPolicy"
         policy_kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}

@@ -123,6 +123,8 @@ class MADQN(DQN):
         self._last_obs = new_obs
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        if self.replay_buffer.size() == 0:  # no CAV decided yet (sparse traffic, 0 % CAVs)
+            return
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         losses = []

@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from envs.highway.validation import check_fields
+
 CENTERING_MODES = ("simple", "fixed")
 
 
@@ -51,6 +53,7 @@ class RewardConfig:
     """Free parameters for a user's own reward callable."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.gr_lane_change_window < 1:
             raise ValueError(f"gr_lane_change_window={self.gr_lane_change_window!r} must be >= 1 step")
         if self.cr_mode not in CENTERING_MODES:
