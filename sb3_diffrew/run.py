@@ -83,7 +83,10 @@ def load_config(run_dir: Path) -> RunConfig:
         raise ValueError(f"{path} is not valid YAML: {err}") from None
     if not isinstance(values, dict):
         raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
-    return RunConfig.from_dict(values)
+    try:
+        return RunConfig.from_dict(values)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: {err}") from None
 
 
 def lock_run_dir(run_dir: Path):

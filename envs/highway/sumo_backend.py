@@ -9,6 +9,7 @@ clear error instead of silently hijacking it.
 from __future__ import annotations
 
 import os
+import subprocess
 import uuid
 import warnings
 import weakref
@@ -19,7 +20,9 @@ from .config import HighwayConfig
 from .scenario import sumo_binary
 
 _libsumo_owner: weakref.ref | None = None
-TRACI_TIMEOUT_S = 60.0  # a step takes milliseconds; a minute without an answer is a dead SUMO
+# A step takes milliseconds; a minute without an answer is a dead SUMO. traci then reports a
+# closed connection, and the env restarts SUMO (killing the stopped one).
+TRACI_TIMEOUT_S = 60.0
 
 
 def sumo_command(cfg: HighwayConfig, net: Path, routes: Path, seed: int, gui: bool) -> list[str]:
@@ -89,8 +92,17 @@ def start(cfg: HighwayConfig, owner: object, net: Path, routes: Path, seed: int)
 
 
 def close(handle: Any) -> None:
-    """Close a simulation; an already closed or crashed one is not an error."""
+    """Close a simulation; an already closed or crashed one is not an error. A TraCI SUMO
+    that does not exit within a few seconds (stopped, hung) is killed: traci 1.28's
+    ``close()`` would wait for it forever."""
+    process = getattr(handle, "_process", None)  # traci 1.28 keeps the Popen here
     try:
-        handle.close()
+        handle.close(wait=False) if process is not None else handle.close()
     except Exception:  # noqa: BLE001 - closing a dead simulation must not raise
         pass
+    if process is not None:
+        try:
+            process.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()

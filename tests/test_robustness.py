@@ -1,0 +1,297 @@
+"""Bad input and faults: every case ends with a clear message (exit code 2 on the command line),
+nothing hangs, nothing from a run folder is executed, and no row or checkpoint is lost."""
+
+from __future__ import annotations
+
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from test_training import FAST, ROOT, TINY, run_train
+
+import evaluate
+import train
+from envs import highway_v0
+from envs.highway import sumo_backend
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.rewards import RewardConfig, make_reward_env
+
+
+def exit_code(fn, argv) -> int:
+    try:
+        return fn(argv)
+    except SystemExit as stop:
+        return stop.code
+
+
+def cli(argv: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *argv], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+# --- 1: failures during setup exit, resume falls back to a good checkpoint -------------------
+def test_resume_skips_a_truncated_checkpoint_and_a_run_with_none_good_exits_2(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=2)
+    ckpts = sorted((run / "checkpoints").glob("ep_*.safetensors"))
+    assert len(ckpts) >= 2
+    ckpts[-1].write_bytes(ckpts[-1].read_bytes()[:100])  # a kill mid-copy, a full disk
+    with pytest.warns(RuntimeWarning, match="skipping checkpoint"):
+        assert train.main(["--resume", str(run), "--episodes", "3", "--no-progress"]) == 0
+    for path in (run / "checkpoints").glob("ep_*.safetensors"):
+        path.write_bytes(b"broken")
+    done = cli(["train.py", "--resume", str(run), "--episodes", "5", "--no-progress"])
+    assert done.returncode == 2, done.stderr
+    assert "no readable checkpoint" in done.stderr
+
+
+def test_bad_hyperparameter_exits_2_without_starting_workers(tmp_path):
+    done = cli(["train.py", "--set", "learning_rate=abc", "--run-dir", str(tmp_path)], timeout=60)
+    assert done.returncode == 2 and "learning_rate" in done.stderr
+    assert not any(tmp_path.iterdir())
+
+
+# --- 2: opening a run folder executes nothing ------------------------------------------------
+class _Payload:
+    def __reduce__(self):
+        return (Path.touch, (Path(os.environ["PAYLOAD_MARKER"]),))
+
+
+def test_a_pickled_payload_in_a_model_file_is_refused_not_run(tmp_path, monkeypatch, capsys):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    marker = tmp_path / "payload_ran"
+    monkeypatch.setenv("PAYLOAD_MARKER", str(marker))
+    legacy = run / "best.zip"  # SB3's format: its data entry is unpickled on load
+    with zipfile.ZipFile(legacy, "w") as zf:
+        zf.writestr("data", pickle.dumps({"policy_class": _Payload()}))
+    assert evaluate.main([str(legacy), "--no-progress"]) == 2
+    assert "refused" in capsys.readouterr().err
+    assert not marker.exists()
+
+
+def test_a_replay_buffer_that_would_need_pickle_is_refused_not_run(tmp_path, monkeypatch):
+    run = run_train(tmp_path, "madqn", "dr", episodes=1)
+    replay = run / "replay_buffer.npz"
+    assert replay.exists()
+    marker = tmp_path / "payload_ran"
+    monkeypatch.setenv("PAYLOAD_MARKER", str(marker))
+    np.savez(replay, observations=np.array([_Payload()], dtype=object))
+    assert exit_code(train.main, ["--resume", str(run), "--episodes", "2", "--no-progress"]) == 2
+    assert not marker.exists()
+
+
+# --- 3 and 9: NaN, inf and wrong types are refused early -------------------------------------
+@pytest.mark.parametrize("kwargs", [
+    {"flow_per_lane": math.nan}, {"speed_limit": math.nan}, {"obs_range": math.nan},
+    {"warmup_steps": math.nan}, {"acc_step": math.inf}, {"episode_steps": 2.5},
+    {"sumo_seed": "abc"}, {"mask_unsafe_lane_changes": "no"}, {"n_lanes": 3.5},
+    {"sumo_seed": 2**40},
+])
+def test_env_config_refuses_nan_inf_and_wrong_types(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        HighwayConfig(**kwargs)
+
+
+def test_reward_config_refuses_nan_and_wrong_types():
+    for kwargs in ({"dr_sigma": math.nan}, {"gr_lane_change_window": 2.5}, {"dr_omega": (1, 2, "x", 4)}):
+        with pytest.raises(ValueError, match=next(iter(kwargs))):
+            RewardConfig(**kwargs)
+
+
+@pytest.mark.parametrize("argv", [
+    ["--flow-per-lane", "nan"], ["--set", "env.n_lanes=abc"], ["--set", "env.n_lanes=3.5"],
+    ["--set", "reward.dr_sigma=[1"], ["--set", "gamma=2"], ["--set", "n_steps_episodes=0"],
+    ["--set", "batch_size=0"], ["--eval-episodes", "0"], ["--checkpoint-every", "-1"],
+    ["--num-threads", "0"], ["--n-seats", "0"], ["--run-name", "../../escape"],
+    ["--run-name", "/tmp/absolute"],
+])
+def test_bad_command_line_exits_2_and_writes_nothing(tmp_path, argv):
+    assert exit_code(train.main, [*argv, "--run-dir", str(tmp_path / "runs")]) == 2
+    assert not (tmp_path / "runs").exists()
+    assert not (tmp_path.parent / "escape").exists()
+
+
+def test_evaluate_refuses_a_nan_flow_before_starting_sumo(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    assert exit_code(evaluate.main, [str(run), "--flow-per-lane", "nan", "--no-progress"]) == 2
+
+
+# --- 4: no doubled rows after a resume -------------------------------------------------------
+def test_rows_past_the_resumed_checkpoint_are_not_doubled(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=3, extra=["--checkpoint-every", "2"])
+    latest = sorted((run / "checkpoints").glob("ep_*.safetensors"))[-1]
+    latest.unlink()  # killed after episode 3 was logged but before its checkpoint
+    latest.with_suffix(".json").unlink()
+    assert train.main(["--resume", str(run), "--episodes", "5", "--no-progress"]) == 0
+    episodes = pd.read_csv(run / "progress.csv")["episode"].tolist()
+    assert episodes == list(range(1, len(episodes) + 1)) and episodes[-1] >= 5
+
+
+# --- 5: a SUMO restart feeds no false penalty ------------------------------------------------
+def test_sumo_restart_step_keeps_the_last_known_state_in_the_record(make_env):
+    env = make_reward_env(make_env(penetration=1.0, warmup_steps=100), "dr")
+    base = env.unwrapped
+    env.reset(seed=3)
+    while not base.agents:
+        env.step({})
+    goals = {k: base._goal[k] for k in base._live_slots()}
+    base._sumo.close()  # SUMO dies under the env
+    acting = list(base.agents)
+    with pytest.warns(RuntimeWarning, match="restarting"):
+        _, rewards, _, truncs, _ = env.step({a: 4 for a in acting})
+    rec = base.step_record
+    assert (rec["x"] == rec["x_prev"]).all() and (rec["v"] == rec["v_prev"]).all()
+    assert [goals[int(k)] for k in rec["slots"]] == rec["goal"].tolist()
+    assert all(truncs[a] for a in acting)  # the lost vehicles' slots end by truncation
+    assert min(rewards[a] for a in acting) > -50.0  # was about -437 when lost vehicles read as x = 0
+
+
+# --- 6: MADQN without transitions, a crash inside learn() ------------------------------------
+def test_madqn_trains_with_no_cav_at_all(tmp_path):
+    argv = ["--algo", "madqn", "--penetration", "0", "--episodes", "2", "--run-dir", str(tmp_path),
+            "--run-name", "nocav", "--set", "learning_starts_episodes=0", "--eval-every", "0",
+            *TINY]
+    assert train.main(argv) == 0
+
+
+def test_a_crash_inside_learn_writes_a_checkpoint_first(tmp_path, monkeypatch):
+    from sb3_diffrew.algos.mappo import MAPPO
+
+    def broken_update(self):
+        raise FloatingPointError("a NaN in the update")
+
+    monkeypatch.setattr(MAPPO, "train", broken_update)
+    argv = ["--episodes", "3", "--run-dir", str(tmp_path), "--run-name", "crash",
+            "--checkpoint-every", "100", "--eval-every", "0", *TINY, *FAST["mappo"]]
+    with pytest.raises(FloatingPointError):
+        train.main(argv)
+    assert list((tmp_path / "crash" / "checkpoints").glob("ep_*.safetensors"))
+
+
+# --- 7: one training per run folder ----------------------------------------------------------
+def test_a_second_training_on_a_busy_run_folder_exits_2(tmp_path):
+    cmd = [sys.executable, str(ROOT / "train.py"), "--episodes", "200", "--run-dir", str(tmp_path),
+           "--run-name", "busy", "--checkpoint-every", "1", "--eval-every", "0", *TINY,
+           *FAST["mappo"]]
+    first = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not list((tmp_path / "busy" / "checkpoints").glob("*.json")):
+            time.sleep(0.3)
+        assert exit_code(train.main, ["--resume", str(tmp_path / "busy"), "--no-progress"]) == 2
+    finally:
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait()
+
+
+# --- 8, 10, 12: evaluation inputs ------------------------------------------------------------
+def test_bad_gif_path_exits_2_before_evaluating(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    for gif in (tmp_path / "no" / "such" / "dir.gif", tmp_path / "movie.mp4"):
+        assert exit_code(evaluate.main, [str(run), "--gif", str(gif), "--no-progress"]) == 2
+    assert not (run / "eval").exists()
+
+
+def test_run_dir_that_is_a_file_exits_2(tmp_path):
+    (tmp_path / "file").write_text("x")
+    assert exit_code(train.main, ["--run-dir", str(tmp_path / "file"), "--episodes", "1"]) == 2
+
+
+def test_latest_skips_a_run_folder_without_a_model(tmp_path, monkeypatch):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    half = tmp_path / "half_made"
+    half.mkdir()
+    (half / "config.yaml").write_text((run / "config.yaml").read_text())
+    assert evaluate.latest_run(tmp_path) == run
+
+
+def test_empty_or_broken_config_yaml_is_reported(tmp_path, capsys):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    for text in ("", "algo: [unclosed", "algo: mappo\nsurprise: 1\n"):
+        (run / "config.yaml").write_text(text)
+        assert evaluate.main([str(run), "--no-progress"]) == 2
+        assert "config.yaml" in capsys.readouterr().err
+
+
+# --- 13: env API edges -----------------------------------------------------------------------
+def test_env_api_misuse_raises_clear_errors(make_env):
+    env = make_env(penetration=1.0)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.state()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.action_masks()
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=2**40)
+    env.reset(seed=0)
+    while not env.agents:
+        env.step({})
+    agent = env.agents[0]
+    for bad in (math.inf, math.nan, "4", None):
+        with pytest.raises(ValueError, match="Discrete"):
+            env.step({agent: bad})
+    for bad in (None, [4]):
+        with pytest.raises(TypeError, match="dict"):
+            env.step(bad)
+
+
+def test_human_render_without_a_display_fails_at_once(make_env, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = make_env(render_mode="human")
+    start = time.time()
+    with pytest.raises(RuntimeError, match="display"):
+        env.reset(seed=0)
+    assert time.time() - start < 10
+
+
+def test_a_stopped_sumo_over_traci_is_killed_and_replaced_instead_of_blocking(make_env, monkeypatch):
+    monkeypatch.setattr(sumo_backend, "TRACI_TIMEOUT_S", 2.0)
+    env = make_env(backend="traci")
+    env.reset(seed=0)
+    process = env._sumo._process
+    os.kill(process.pid, signal.SIGSTOP)
+    try:
+        with pytest.warns(RuntimeWarning, match="restarting"):
+            env.step({})
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.poll() is not None  # the stopped SUMO is gone
+    assert env.stats["sumo_restarts"] == 1
+    env.step({})  # the new simulation answers
+
+
+def test_two_envs_in_one_process_work_with_the_default_backend():
+    from pettingzoo.test import parallel_seed_test
+
+    with pytest.warns(RuntimeWarning, match="TraCI"):
+        parallel_seed_test(lambda: highway_v0.parallel_env(penetration=1.0), num_cycles=50)
+
+
+# --- 14: resume usability --------------------------------------------------------------------
+def test_resume_from_a_checkpoint_file_uses_that_checkpoint_and_saves_the_new_budget(tmp_path, capsys):
+    run = run_train(tmp_path, "mappo", "dr", episodes=3)
+    first = sorted((run / "checkpoints").glob("ep_*.safetensors"))[0]
+    capsys.readouterr()
+    assert train.main(["--resume", str(first), "--episodes", "4", "--no-progress"]) == 0
+    assert f"resuming from {first}" in capsys.readouterr().out
+    assert yaml.safe_load((run / "config.yaml").read_text())["episodes"] == 4
+    progress = pd.read_csv(run / "progress.csv")
+    assert progress["episode"].tolist() == list(range(1, len(progress) + 1))
+    assert "sumo_restarts" in progress.columns
+
+
+def test_flags_that_cannot_change_a_resumed_run_exit_2(tmp_path, capsys):
+    run = run_train(tmp_path, "mappo", "dr", episodes=1)
+    assert exit_code(train.main, ["--resume", str(run), "--algo", "madqn"]) == 2
+    assert "--algo" in capsys.readouterr().err
+    assert exit_code(train.main, ["--resume", str(run), "--episodes=3", "--no-progress"]) == 0
