@@ -37,6 +37,7 @@ DEFAULT_EPISODES = 1000  # about 10 minutes of MAPPO on 2 cores (see README)
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argparse.ArgumentParser]:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    run = RunConfig()  # the run settings' defaults live in one place
     p.add_argument("--algo", choices=ALGO_NAMES, default="mappo", help="learning algorithm")
     p.add_argument("--reward", choices=sorted(REWARDS), default="dr", help="reward function")
     p.add_argument("--penetration", type=float, default=0.5, help="CAV share of inserted vehicles, in [0, 1]")
@@ -45,21 +46,24 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                    help=f"training budget in episodes (default {DEFAULT_EPISODES}; with --resume: "
                         "a new, longer budget)")
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, torch and numpy")
-    p.add_argument("--n-envs", type=int, default=4,
+    p.add_argument("--n-envs", type=int, default=run.n_envs,
                    help="env copies, one worker process each (4 measured fastest on 2 cores)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
     p.add_argument("--num-threads", type=int, default=1,
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
                         "more fight the env workers)")
-    p.add_argument("--n-seats", type=int, default=8,
+    p.add_argument("--n-seats", type=int, default=run.n_seats,
                    help="learner seats per env copy (rows the learner computes on; see README)")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN", help="continue this run folder")
-    p.add_argument("--checkpoint-every", type=int, default=50, help="episodes between checkpoints")
-    p.add_argument("--eval-every", type=int, default=100, help="episodes between greedy evaluations (0: off)")
-    p.add_argument("--eval-episodes", type=int, default=4, help="episodes per greedy evaluation")
+    p.add_argument("--checkpoint-every", type=int, default=run.checkpoint_every,
+                   help="episodes between checkpoints (0: only at the end)")
+    p.add_argument("--eval-every", type=int, default=run.eval_every,
+                   help="episodes between greedy evaluations (0: off)")
+    p.add_argument("--eval-episodes", type=int, default=run.eval_episodes,
+                   help="episodes per greedy evaluation")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a hyperparameter (learning_rate=1e-4), env field (env.n_slots=20) "
                         "or reward field (reward.dr_sigma=40); repeatable")

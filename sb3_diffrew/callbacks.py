@@ -1,9 +1,11 @@
 """Training callbacks: per-episode logs (TensorBoard, progress.csv, progress bar),
 periodic checkpoints, and a periodic greedy evaluation that keeps the best model.
 
-TensorBoard tags: ``charts/`` (team return, reward components, occupied share, env steps/s),
-``metrics/`` (Eq. 26-29 and collisions, as in evaluate.py), ``eval/`` (greedy evaluation);
-SB3's own ``train/`` keys appear as ``losses/``. Episode tags use the episode count as step.
+TensorBoard: one writer in ``tb/`` and one x axis for every tag, **episodes** (finished
+episodes of all env copies together, as in ``progress.csv``). Tags: ``charts/`` (team return,
+reward components, occupied and unseated shares, SUMO restarts, env steps/s, exploration),
+``metrics/`` (Eq. 26-29 and collisions, as in evaluate.py), ``eval/`` (greedy evaluation),
+``losses/`` (SB3's ``train/`` keys, at the episode count when they were logged).
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
-from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
 from .algos import save_model_file, save_replay_file
@@ -25,22 +26,32 @@ from .metrics import METRIC_NAMES
 from .persistence import REPLAY_FILE
 from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
 
-TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"), ("time/", "charts/"))
+TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"))
 
 
 class NamespacedTensorBoard(TensorBoardOutputFormat):
-    """SB3's TensorBoard output with CleanRL-style tag namespaces."""
+    """SB3's TensorBoard output with CleanRL-style tag namespaces, on the episode axis.
+
+    SB3 logs at ``num_timesteps`` (seat-steps); dividing by the seat-steps of one copy's
+    episode gives the episodes finished so far. SB3's ``time/`` keys (seat-steps per second,
+    wall time) are left out: ``charts/env_steps_per_s`` counts what a user waits for."""
+
+    def __init__(self, folder: str, steps_per_episode: int) -> None:
+        super().__init__(folder)
+        self.steps_per_episode = steps_per_episode
 
     def write(self, key_values, key_excluded, step: int = 0) -> None:
         renamed_values, renamed_excluded = {}, {}
         for key, value in key_values.items():
+            if key.startswith("time/"):
+                continue
             new = key
             for old, repl in TB_RENAMES:
                 if key.startswith(old):
                     new = repl + key[len(old):]
                     break
             renamed_values[new], renamed_excluded[new] = value, key_excluded[key]
-        super().write(renamed_values, renamed_excluded, step)
+        super().write(renamed_values, renamed_excluded, int(step) // self.steps_per_episode)
 
 
 def episode_summaries(infos: list[dict]) -> list[dict[str, Any]]:
@@ -63,7 +74,9 @@ class EpisodeLogger(BaseCallback):
         self.bar = None
 
     def _on_training_start(self) -> None:
-        self.writer = SummaryWriter(str(self.run_dir / "tb"), flush_secs=10)
+        # The SB3 logger's own writer: one writer, one event file per session in tb/.
+        self.writer = next(fmt.writer for fmt in self.model.logger.output_formats
+                           if isinstance(fmt, TensorBoardOutputFormat))
         if self.episodes == 0:
             self.writer.add_text("hyperparameters", self.hyperparams_text)
         self.bar = tqdm(total=self.total_episodes, initial=self.episodes, unit="ep",
@@ -132,7 +145,6 @@ class EpisodeLogger(BaseCallback):
         self.bar.close()
         self.bar = None
         self.writer.flush()
-        self.writer.close()
 
 
 class CheckpointSaver(BaseCallback):

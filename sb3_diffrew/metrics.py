@@ -39,6 +39,8 @@ class MetricsAccumulator:
     """Feed it every step record with :meth:`add_step`; close episodes with :meth:`end_episode`."""
 
     step_length: float = 0.1
+    d_max: float = 1000.0
+    """The env's distance for "no vehicle ahead" (``HighwayConfig.d_max``): such gaps do not count."""
     speed_sum: float = 0.0
     speed_steps: int = 0
     lane_changes: int = 0
@@ -59,7 +61,7 @@ class MetricsAccumulator:
             self.cav_steps += n
             self.lane_changes += int(np.count_nonzero(record["lane_change_cmd"]))
             gaps = record["gap"]
-            leaders = gaps[np.isfinite(gaps) & (gaps < _NO_LEADER)]
+            leaders = gaps[np.isfinite(gaps) & (gaps < self.d_max)]
             if len(leaders):
                 self._episode_min_gap = min(self._episode_min_gap, float(leaders.min()))
             for outcome in record["exit"]:
@@ -103,6 +105,3 @@ class MetricsAccumulator:
             "collisions": float(self.collided_vehicles),
         }
 
-
-# The env reports d_max (1000 m) for "no vehicle ahead"; anything at or above counts as none.
-_NO_LEADER = 999.0

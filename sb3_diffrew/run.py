@@ -37,9 +37,9 @@ class RunConfig:
     n_envs: int = 4
     n_seats: int = 8
     device: str = "cpu"
-    checkpoint_every: int = 100
-    eval_every: int = 200
-    eval_episodes: int = 5
+    checkpoint_every: int = 50
+    eval_every: int = 100
+    eval_episodes: int = 4
     env: dict[str, Any] = field(default_factory=dict)
     reward_config: dict[str, Any] = field(default_factory=dict)
     hyperparams: dict[str, Any] = field(default_factory=dict)

@@ -91,7 +91,7 @@ class SeatedHighway:
         return ob.N_OWN + env_config.max_neighbours * ob.N_NBR_COLS
 
     def _new_episode(self) -> None:
-        self._metrics = MetricsAccumulator(self._step_length)
+        self._metrics = MetricsAccumulator(self._step_length, self.base.config.d_max)
         self._return = 0.0
         self._components: dict[str, float] = defaultdict(float)
         self._seated_steps = self._unseated_steps = self._steps = 0

@@ -70,7 +70,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
                                 cfg.seed, device)
         tb_dir = run_dir / "tb"
         tb_dir.mkdir(parents=True, exist_ok=True)
-        model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir))]))
+        model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode)]))
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, hp), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
@@ -89,6 +89,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     finally:
         if evaluator is not None:
             evaluator._on_training_end()
+        if "model" in locals() and model.logger is not None:
+            model.logger.close()
         venv.close()
 
 

@@ -152,3 +152,19 @@ def test_qmix_resume_restores_counters_optimiser_and_replay(tmp_path):
     assert train.main(["--resume", str(run), "--episodes", "5", "--no-progress", "--save-replay"]) == 0
     final = QMIX.load(run / "final.safetensors")
     assert final.episodes > saved.episodes and final.num_timesteps > saved.num_timesteps
+
+
+def test_one_tensorboard_writer_with_episodes_on_every_x_axis(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = run_train(tmp_path, "mappo", "dr", episodes=3)
+    events = list((run / "tb").glob("events.out.tfevents.*"))
+    assert len(events) == 1
+    acc = EventAccumulator(str(events[0]))
+    acc.Reload()
+    tags = acc.Tags()["scalars"]
+    assert any(t.startswith("losses/") for t in tags) and "charts/team_return" in tags
+    assert not any(t.startswith("time/") for t in tags)
+    episodes = len(pd.read_csv(run / "progress.csv"))
+    for tag in tags:
+        assert all(0 <= e.step <= episodes for e in acc.Scalars(tag)), tag

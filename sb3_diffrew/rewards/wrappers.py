@@ -34,7 +34,6 @@ class TeamRewardWrapper(BaseParallelWrapper):
         self._target_hi = np.array([max(t) for t in targets], dtype=np.float64)
         self._speed_limit = cfg.speed_limit
         self._road_length = cfg.road_length
-        self.last_components: Components = {}
 
     def team_reward(self, record: dict[str, Any]) -> Components:
         raise NotImplementedError
@@ -46,7 +45,6 @@ class TeamRewardWrapper(BaseParallelWrapper):
             return obs, rewards, terms, truncs, infos
         components = self.team_reward(record)
         total = float(sum(components.values()))
-        self.last_components = components
         names = self.env.unwrapped.possible_agents
         for k in record["slots"]:
             agent = names[k]
