@@ -19,9 +19,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
+from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from tqdm import tqdm
 
 from .algos import save_model_file, save_replay_file
+from .centering import VecRewardCentering
 from .metrics import METRIC_NAMES
 from .persistence import REPLAY_FILE
 from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
@@ -69,7 +71,6 @@ class EpisodeLogger(BaseCallback):
         self.episodes = start_episode
         self.hyperparams_text = hyperparams_text
         self.show_progress = show_progress
-        self.last_reward_state: dict[str, float] = {}
         self._csv_fields: list[str] | None = None
         self.bar = None
 
@@ -119,8 +120,7 @@ class EpisodeLogger(BaseCallback):
             value = s["metrics"][name]
             if not math.isnan(value):
                 w.add_scalar(f"metrics/{name}", value, ep)
-        self.last_reward_state = s.get("reward_state", {})
-        for name, value in self.last_reward_state.items():
+        for name, value in s.get("reward_state", {}).items():  # CR's estimate
             w.add_scalar(f"charts/reward_state/{name}", value, ep)
         self._append_csv(row)
         self.bar.set_postfix(ret=f"{s['team_return']:.3g}",
@@ -148,13 +148,14 @@ class EpisodeLogger(BaseCallback):
 
 
 class CheckpointSaver(BaseCallback):
-    """Every ``every`` episodes: the model, its reward state and (DQN) the replay buffer."""
+    """Every ``every`` episodes: the model, the learner-side reward state (CR's centering)
+    in the checkpoint's ``.json``, and (DQN, or asked for) the replay buffer."""
 
-    def __init__(self, run_dir: Path, every: int, logger_cb: EpisodeLogger,
-                 save_replay: bool) -> None:
+    def __init__(self, run_dir: Path, every: int, logger_cb: EpisodeLogger, centering=None,
+                 save_replay: bool = False) -> None:
         super().__init__()
         self.run_dir, self.every, self.episode_log = Path(run_dir), every, logger_cb
-        self.save_replay = save_replay
+        self.centering, self.save_replay = centering, save_replay
         self._last = logger_cb.episodes
 
     def _on_step(self) -> bool:
@@ -168,14 +169,15 @@ class CheckpointSaver(BaseCallback):
         path.parent.mkdir(parents=True, exist_ok=True)
         if self.save_replay:  # before the model: a checkpoint never points at an older buffer
             save_replay_file(self.model, self.run_dir / REPLAY_FILE)
-        save_model(self.model, path, episodes, self.episode_log.last_reward_state)
+        self.save_as(path, episodes)
         return path
 
-
-def save_model(model, path: Path, episodes: int, reward_state: dict[str, float]) -> None:
-    save_model_file(model, path)  # atomic: a kill mid-save never leaves half a checkpoint
-    save_sidecar(path, {"episodes": episodes, "reward_state": reward_state,
-                        "num_timesteps": int(model.num_timesteps)})
+    def save_as(self, path: Path, episodes: int) -> None:
+        """The model at ``path`` (atomic), then its ``.json``: episodes, reward state, steps."""
+        save_model_file(self.model, path)
+        state = self.centering.get_reward_state() if self.centering is not None else {}
+        save_sidecar(path, {"episodes": episodes, "reward_state": state,
+                            "num_timesteps": int(self.model.num_timesteps)})
 
 
 class GreedyEvaluator(BaseCallback):
@@ -183,8 +185,9 @@ class GreedyEvaluator(BaseCallback):
     by success rate (ties: team return)."""
 
     def __init__(self, run_dir: Path, make_env, every: int, n_episodes: int,
-                 logger_cb: EpisodeLogger) -> None:
+                 logger_cb: EpisodeLogger, saver: CheckpointSaver) -> None:
         super().__init__()
+        self.saver = saver
         self.run_dir, self.make_env, self.every, self.n_episodes = Path(run_dir), make_env, every, n_episodes
         self.episode_log = logger_cb
         self._last = logger_cb.episodes
@@ -200,6 +203,9 @@ class GreedyEvaluator(BaseCallback):
         self._last = self.episode_log.episodes
         if self.venv is None:
             self.venv = self.make_env()
+        own = unwrap_vec_wrapper(self.venv, VecRewardCentering)
+        if own is not None and self.saver.centering is not None:  # CR: the estimate so far, frozen
+            own.set_reward_state(self.saver.centering.get_reward_state())
         from .evaluation import run_episodes
 
         result = run_episodes(self.model, self.venv, self.n_episodes)
@@ -213,7 +219,7 @@ class GreedyEvaluator(BaseCallback):
         if score > self.best:
             self.best = score
             best = self.run_dir / f"best{MODEL_SUFFIX}"
-            save_model(self.model, best, ep, self.episode_log.last_reward_state)
+            self.saver.save_as(best, ep)
         return metrics
 
     def _on_training_end(self) -> None:

@@ -14,7 +14,7 @@ from tqdm import tqdm
 from .algos import default_hyperparams, load_model_file, make_algo_env
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
-from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, named_model
+from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, load_sidecar, named_model
 
 
 class CheckpointError(ValueError):
@@ -100,7 +100,8 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
-                         in_process=True)
+                         in_process=True, reward_state=load_sidecar(path).get("reward_state"),
+                         training=False)
     try:
         model = load_checked_model(cfg, path, venv)
     except CheckpointError:

@@ -50,6 +50,8 @@ class SeatStep:
     terminal_obs: dict[int, np.ndarray]  # seat -> last observation, for done seats
     exits: dict[int, str]  # seat -> exit outcome, for terminated seats
     summary: dict[str, Any] | None  # the finished episode's summary, at the episode's end
+    team_reward: float = float("nan")  # this step's team reward; NaN when no seated CAV acted
+    acted: np.ndarray | None = None  # (M,) bool: the seats whose CAV acted (and got the reward)
 
 
 def reward_wrapper_of(env) -> TeamRewardWrapper | None:
@@ -98,8 +100,6 @@ class SeatedHighway:
 
     # --- the two calls ------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> SeatStep:
-        if options and "reward_state" in options and self.reward is not None:
-            self.reward.set_reward_state(options["reward_state"])
         if seed is not None:  # a new simulation: nobody holds a seat
             self._seat_of, self._occupant = {}, [None] * self.n_seats
         obs, infos = self.env.reset(seed=seed, options=options)
@@ -115,6 +115,8 @@ class SeatedHighway:
         self._account(rewards, infos)
         end = self.base.episode_step >= self._episode_steps
         rew = {seat: float(rewards.get(agent, 0.0)) for agent, seat in self._seat_of.items()}
+        acted = np.zeros(self.n_seats, dtype=bool)
+        acted[list(rew)] = True
         terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
         for agent, seat in list(self._seat_of.items()):
             if not (terms.get(agent) or truncs.get(agent)):
@@ -133,7 +135,9 @@ class SeatedHighway:
             self._new_episode()
         self._cooling = freed
         self._seat_new(obs)
-        return self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)
+        out = self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)
+        out.team_reward, out.acted = (next(iter(rew.values())) if rew else float("nan")), acted
+        return out
 
     # --- seats ----------------------------------------------------------------------------
     def _seat_new(self, obs: dict[str, np.ndarray]) -> None:
@@ -199,8 +203,6 @@ class SeatedHighway:
                    "sumo_restarts": int(self.base.stats.get("sumo_restarts", 0)),
                    "components": dict(self._components), "metrics": self._metrics.summary(),
                    "raw_metrics": self._metrics.raw()}
-        if self.reward is not None:
-            summary["reward_state"] = self.reward.get_reward_state()
         return summary
 
     def close(self) -> None:

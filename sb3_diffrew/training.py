@@ -9,9 +9,11 @@ from typing import Any
 
 import torch as th
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 
 from .algos import build_model, default_hyperparams, load_model_file, make_algo_env
-from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, save_model
+from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard
+from .centering import VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
 
@@ -55,14 +57,15 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
     evaluator = None
+    centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     try:
         start_episode = 0
         if resume:
             model, side = _resume_model(cfg, hp, run_dir, venv, device, resume)
             start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
             trim_progress(run_dir, start_episode)  # rows past the checkpoint would come twice
-            if side.get("reward_state"):
-                venv.set_options({"reward_state": side["reward_state"]})
+            if side.get("reward_state") and centering is not None:
+                centering.set_reward_state(side["reward_state"])
             venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
         else:
             save_config(run_dir, cfg)
@@ -73,18 +76,17 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode)]))
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, hp), show_progress)
-        saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log,
+        saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering,
                                 save_replay=cfg.algo == "madqn" or save_replay)
-        evaluator = GreedyEvaluator(
-            run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every, cfg.eval_episodes, episode_log)
+        evaluator = GreedyEvaluator(run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every,
+                                    cfg.eval_episodes, episode_log, saver)
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
         _learn(model, remaining, resume, episode_log, saver, evaluator, run_dir)
         saver.save(episode_log.episodes)
         final = run_dir / f"final{MODEL_SUFFIX}"
-        save_model(model, final, episode_log.episodes, episode_log.last_reward_state)
+        saver.save_as(final, episode_log.episodes)
         if named_model(run_dir, "best") is None:
-            save_model(model, run_dir / f"best{MODEL_SUFFIX}", episode_log.episodes,
-                       episode_log.last_reward_state)
+            saver.save_as(run_dir / f"best{MODEL_SUFFIX}", episode_log.episodes)
         return final
     finally:
         if evaluator is not None:
@@ -158,13 +160,15 @@ def trim_progress(run_dir: Path, episodes: int) -> None:
         tmp.replace(path)
 
 
-def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int):
+def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
+                      training: bool = True):
     """The run's VecEnv (worker processes), as the algorithm reads it."""
-    return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats)
+    return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
+                         training=training)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):
     env_cfg = cfg.env_config.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
-    venv = make_training_env(cfg, hp, env_cfg, 1)
+    venv = make_training_env(cfg, hp, env_cfg, 1, training=False)
     venv.seed(cfg.seed + EVAL_SEED_OFFSET)
     return venv

@@ -8,8 +8,8 @@ happened (a done seat, an episode's end). ``in_process=True`` runs one copy in t
 (evaluation, notebooks).
 
 Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
-(one row per copy, for QMIX's mixer and MAPPO's central critic) and ``set_options`` (reset
-options reaching the env copies).
+(one row per copy, for QMIX's mixer and MAPPO's central critic) and ``team_rewards()`` (for
+CR's learner-side centering, :mod:`sb3_diffrew.centering`).
 """
 
 from __future__ import annotations
@@ -137,17 +137,17 @@ class HighwayVecEnv(VecEnv):
         self._obs = np.zeros((n, obs_dim), dtype=np.float32)
         self._masks = np.ones((n, 9), dtype=bool)
         self._states = np.zeros((n_envs, self.state_dim), dtype=np.float32)
+        self._team = np.full(n_envs, np.nan)
+        self._acted = np.zeros(n, dtype=bool)
         self._pending_seed: int | None = None
-        self._pending_options: dict | None = None
         self._actions: np.ndarray | None = None
         self.closed = False
 
     # --- SB3 VecEnv API -----------------------------------------------------------------
     def reset(self) -> np.ndarray:
-        seed, options = self._pending_seed, self._pending_options
-        self._pending_seed = self._pending_options = None
+        seed, self._pending_seed = self._pending_seed, None
         for c, copy in enumerate(self.copies):
-            copy.send(("reset", (None if seed is None else seed + c, options)))
+            copy.send(("reset", (None if seed is None else seed + c,)))
         for c, copy in enumerate(self.copies):
             self._take(c, copy.recv())
         self.reset_infos = [{} for _ in range(self.num_envs)]
@@ -167,6 +167,8 @@ class HighwayVecEnv(VecEnv):
             out = copy.recv()
             base = c * m
             self._take(c, out)
+            self._team[c] = out.team_reward
+            self._acted[base:base + m] = out.acted
             rewards[base:base + m] = out.rewards
             done = out.terminated | out.truncated
             dones[base:base + m] = done
@@ -190,9 +192,6 @@ class HighwayVecEnv(VecEnv):
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         self._pending_seed = seed
         return [None if seed is None else seed + c for c in range(self.n_copies)]
-
-    def set_options(self, options: list[dict] | dict | None = None) -> None:
-        self._pending_options = options[0] if isinstance(options, list) else options
 
     def close(self) -> None:
         if self.closed:
@@ -230,6 +229,11 @@ class HighwayVecEnv(VecEnv):
     def action_masks(self) -> np.ndarray:
         """(num_envs, 9) legal actions for the next decision."""
         return self._masks.copy()
+
+    def team_rewards(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last step's team reward per copy (NaN where no seated CAV acted) and which
+        seats acted and got it (for learner-side reward transforms such as CR's centering)."""
+        return self._team.copy(), self._acted.copy()
 
     def global_states(self) -> np.ndarray:
         """(n_envs, state_dim) global state per copy for the next decision (``with_state``)."""

@@ -157,14 +157,23 @@ def needs_state(algo: str, hp: dict[str, Any]) -> bool:
 
 
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
-                  n_envs: int = 1, n_seats: int = 8, in_process: bool = False):
-    """The VecEnv stack an algorithm reads: seats, plus the global state where it needs it
-    (appended to the observation for MAPPO's central critic). Training, training-time
-    evaluation and ``evaluate.py`` all build it here."""
+                  n_envs: int = 1, n_seats: int = 8, in_process: bool = False,
+                  reward_state: dict | None = None, training: bool = True):
+    """The VecEnv stack an algorithm reads: seats; CR's centering on GR in this process (one
+    estimate over all copies, ``reward_state`` restores it); the global state where the
+    algorithm needs it (appended to the observation for MAPPO's central critic). Training,
+    training-time evaluation and ``evaluate.py`` all build it here."""
     from ..vec_env import make_vec_env
 
-    venv = make_vec_env(env_config, reward, reward_config, n_envs,
+    centered = isinstance(reward, str) and reward.lower() == "cr"
+    venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
                         with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process)
+    if centered:
+        from ..centering import VecRewardCentering
+
+        venv = VecRewardCentering(venv, reward_config, training=training)
+        if reward_state:
+            venv.set_reward_state(reward_state)
     if algo == "mappo" and hp.get("central_critic"):
         from .central_critic import StateAugmentedVecEnv
 

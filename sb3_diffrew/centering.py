@@ -1,0 +1,58 @@
+"""CR's reward centering in the learner process, as a VecEnv wrapper (like SB3's VecNormalize).
+
+The env copies compute GR; this wrapper subtracts ONE estimate r_bar of the average reward
+(Naik et al. 2024), updated from every copy's team reward in turn, so ``n_envs`` copies share
+one centering instead of keeping several. Its state (``r_bar``, updates) is saved beside each
+checkpoint (the checkpoint's ``.json``) and loaded on resume and at evaluation, where it is
+frozen (``training=False``). Each finished episode's summary gets the ``centering`` component
+and the centered team return, as the env-side ``CenteredReward`` gives a single env.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+from .rewards import RewardCentering, RewardConfig
+
+
+class VecRewardCentering(VecEnvWrapper):
+    """``venv`` must compute GR and offer ``team_rewards()`` (the highway VecEnv does)."""
+
+    def __init__(self, venv, config: RewardConfig | None = None, training: bool = True) -> None:
+        super().__init__(venv)
+        c = config or RewardConfig()
+        self.centering = RewardCentering(c.cr_mode, c.cr_beta, c.cr_offset, c.cr_initial)
+        self.training = training
+        self.n_seats = venv.n_seats
+        self._episode_offset = np.zeros(venv.num_envs // venv.n_seats)
+
+    def reset(self) -> np.ndarray:
+        self._episode_offset[:] = 0.0
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        team, acted = self.venv.team_rewards()
+        m = self.n_seats
+        for c, reward in enumerate(team):
+            if not math.isnan(reward):
+                centered = self.centering(reward) if self.training else reward - self.centering.r_bar
+                rows = slice(c * m, (c + 1) * m)
+                rewards[rows] = np.where(acted[rows], centered, rewards[rows])
+                self._episode_offset[c] += centered - reward
+            summary = infos[c * m].get("episode_metrics")
+            if summary is not None:
+                summary["team_return"] += self._episode_offset[c]
+                summary["components"]["centering"] = float(self._episode_offset[c])
+                summary["reward_state"] = self.get_reward_state()
+                self._episode_offset[c] = 0.0
+        return obs, rewards, dones, infos
+
+    def get_reward_state(self) -> dict[str, float]:
+        return self.centering.state_dict()
+
+    def set_reward_state(self, state: dict[str, float]) -> None:
+        self.centering.load_state_dict(state)
