@@ -1,9 +1,10 @@
-"""Evaluate trained runs with the greedy policy and print the paper's metrics table.
+"""Evaluate trained runs (greedy, or --stochastic) and reference policies; print the paper's table.
 
     python evaluate.py runs/mappo_dr_p0.5_s0_...                 # best.safetensors of the run
     python evaluate.py runs/a runs/b --trials 3 --episodes 1000   # the paper's protocol
     python evaluate.py runs/a/checkpoints/ep_0000100.safetensors --gif a.gif
     python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
+    python evaluate.py --policy keep --policy sumo --penetration 0.25  # reference policies only
 
 Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of
 continuing traffic. The paper uses 3 trials of 1000 episodes; the default here is 3 x 20.
@@ -12,6 +13,7 @@ continuing traffic. The paper uses 3 trials of 1000 episodes; the default here i
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -19,8 +21,16 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from sb3_diffrew.evaluation import CheckpointError, evaluate_run, table_frame
-from sb3_diffrew.run import latest_checkpoint, named_model
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.evaluation import (
+    REFERENCE_POLICIES,
+    CheckpointError,
+    evaluate_reference,
+    evaluate_run,
+    table_frame,
+    write_tables,
+)
+from sb3_diffrew.run import find_run_dir, latest_checkpoint, load_config, named_model
 
 
 def has_model(run: Path) -> bool:
@@ -50,11 +60,18 @@ def check_gif_path(path: Path) -> None:
         raise ValueError(f"--gif {path}: not writable")
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_OR_CHECKPOINT",
+    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_OR_CHECKPOINT",
                    help="run folders or checkpoint files; 'latest' is the newest run in runs/")
+    p.add_argument("--policy", choices=REFERENCE_POLICIES, action="append", default=[],
+                   help="also (or only) evaluate a reference policy: keep (speed and lane), "
+                        "random (legal actions), sumo (SUMO drives the CAVs); repeatable")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions from the policy instead of the greedy (default) ones")
+    p.add_argument("--no-reference", action="store_true",
+                   help="skip the keep and sumo rows printed beside evaluated runs")
     p.add_argument("--trials", type=int, default=3, help="independent trials (seeds)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per trial (paper: 1000)")
     p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
@@ -66,11 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--num-threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    if not args.runs and not args.policy:
+        p.error("give run folders (or 'latest') and/or --policy keep|random|sumo")
     if args.num_threads < 1:
         p.error(f"--num-threads={args.num_threads} must be >= 1")
-    import torch
-
-    torch.set_num_threads(args.num_threads)
     if args.trials < 1 or args.episodes < 1:
         p.error("--trials and --episodes must be >= 1")
     if args.gif is not None:
@@ -78,28 +94,57 @@ def main(argv: list[str] | None = None) -> int:
             check_gif_path(args.gif)
         except ValueError as err:
             p.error(str(err))
-    overrides = {k: v for k, v in (("penetration", args.penetration),
-                                   ("flow_per_lane", args.flow_per_lane)) if v is not None}
-    rows = []
-    args.runs = [latest_run(Path("runs")) if str(r) == "latest" else r for r in args.runs]
-    for target in args.runs:
-        try:
-            rows.append(evaluate_run(target, args.trials, args.episodes, args.seed, overrides,
-                                     args.gif, args.gui, not args.no_progress))
-        except (CheckpointError, FileNotFoundError, ValueError) as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+    return args
+
+
+def print_table(rows: list[dict], title: str) -> None:
     frame = table_frame(rows)
-    table = Table(title=f"Greedy evaluation: {args.trials} trials x {args.episodes} episodes")
+    table = Table(title=title)
     for col in frame.columns:
         table.add_column(col)
     for _, line in frame.iterrows():
         table.add_row(*map(str, line.values))
     Console(width=160).print(table)
-    for row in rows:
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.num_threads)
+    overrides = {k: v for k, v in (("penetration", args.penetration),
+                                   ("flow_per_lane", args.flow_per_lane)) if v is not None}
+    show = not args.no_progress
+    rows, references = [], []
+    args.runs = [latest_run(Path("runs")) if str(r) == "latest" else r for r in args.runs]
+    try:
+        env_configs = []
+        for target in args.runs:
+            rows.append(evaluate_run(target, args.trials, args.episodes, args.seed, overrides,
+                                     args.gif, args.gui, show, deterministic=not args.stochastic))
+            env_configs.append(load_config(find_run_dir(target)).env_config.replace(**overrides))
+        wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
+        if not env_configs:
+            env_configs = [HighwayConfig().replace(**overrides)]
+        for env_cfg in {json.dumps(c.to_dict(), sort_keys=True): c for c in env_configs}.values():
+            for policy in wanted:
+                references.append(evaluate_reference(policy, env_cfg.replace(render_mode=None),
+                                                     args.trials, args.episodes, args.seed, show))
+    except (CheckpointError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for row in rows:  # each run's tables carry the reference rows of its own setting
+        same = [r for r in references if (r["penetration"], r["flow_per_lane"]) ==
+                (row["penetration"], row["flow_per_lane"])]
+        write_tables(Path(row["tables"]), [row, *same])
+    mode = "stochastic" if args.stochastic else "greedy"
+    print_table(rows + references, f"{mode.capitalize()} evaluation: {args.trials} trials x "
+                f"{args.episodes} episodes (reference rows: keep, sumo, random policies)")
+    for row in rows + references:
         print(f"collisions per CAV [{row['run']}]: {row['collisions_per_cav_mean']:.3f}"
-              f"±{row['collisions_per_cav_std']:.3f}; tables in {row['tables']}")
-    if args.plot is not None:
+              f"±{row['collisions_per_cav_std']:.3f}" +
+              (f"; tables in {row['tables']}" if row.get("tables") else ""))
+    if args.plot is not None and args.runs:
         from sb3_diffrew.plot import plot_runs
 
         plot_runs([Path(r) for r in args.runs], args.plot)

@@ -11,10 +11,14 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from envs.highway.config import HighwayConfig
+from envs.highway.highway import KEEP_HOLD
+
 from .algos import default_hyperparams, load_model_file, make_algo_env
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
 from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, load_sidecar, named_model
+from .vec_env import make_vec_env
 
 
 class CheckpointError(ValueError):
@@ -87,9 +91,42 @@ def run_episodes(model, venv, episodes: int, deterministic: bool = True,
     return TrialResult(acc.summary(), float(np.mean(returns)))
 
 
+def run_trials(model, venv, trials: int, episodes: int, seed: int, deterministic: bool = True,
+               frames: list | None = None, desc: str = "evaluating",
+               show_progress: bool = True) -> list[TrialResult]:
+    """The protocol: ``trials`` trials (SUMO restarted with seed + trial) of ``episodes``
+    episodes of continuing traffic; frames of trial 1 if asked for."""
+    results = []
+    bar = tqdm(total=trials * episodes, unit="ep", desc=desc, disable=not show_progress)
+    try:
+        for trial in range(trials):
+            venv.seed(seed + trial)
+            results.append(run_episodes(model, venv, episodes, deterministic,
+                                        frames=frames if trial == 0 else None, max_frames=300,
+                                        progress=bar))
+    finally:
+        bar.close()
+        venv.close()
+    return results
+
+
+def table_row(label: dict[str, Any], env_cfg: HighwayConfig, trials: int, episodes: int,
+              results: list[TrialResult], mode: str) -> dict[str, Any]:
+    row: dict[str, Any] = {**label, "penetration": env_cfg.penetration,
+                           "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
+                           "episodes": episodes, "mode": mode}
+    for name in METRIC_NAMES:
+        values = np.array([r.metrics[name] for r in results], dtype=float)
+        row[f"{name}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
+        row[f"{name}_std"] = float(np.nanstd(values)) if np.isfinite(values).any() else math.nan
+    row["return_mean"] = float(np.mean([r.mean_return for r in results]))
+    return row
+
+
 def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 1000,
                  env_overrides: dict[str, Any] | None = None, gif: Path | None = None,
-                 gui: bool = False, show_progress: bool = True) -> dict[str, Any]:
+                 gui: bool = False, show_progress: bool = True,
+                 deterministic: bool = True) -> dict[str, Any]:
     """Evaluate one run; returns its table row (means and stds over trials)."""
     run_dir, path = resolve_checkpoint(target)
     cfg = load_config(run_dir)
@@ -107,26 +144,12 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     except CheckpointError:
         venv.close()
         raise
-    results, frames = [], ([] if gif is not None else None)
-    bar = tqdm(total=trials * episodes, unit="ep", desc=f"evaluating {run_dir.name}",
-               disable=not show_progress)
-    try:
-        for trial in range(trials):
-            venv.seed(seed + trial)  # each trial restarts SUMO with its own seed
-            results.append(run_episodes(model, venv, episodes, frames=frames if trial == 0 else None,
-                                        max_frames=300, progress=bar))
-    finally:
-        bar.close()
-        venv.close()
-    row: dict[str, Any] = {"run": run_dir.name, "checkpoint": str(path), "algo": cfg.algo,
-                           "reward": cfg.reward, "penetration": env_cfg.penetration,
-                           "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
-                           "episodes": episodes}
-    for name in METRIC_NAMES:
-        values = np.array([r.metrics[name] for r in results], dtype=float)
-        row[f"{name}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
-        row[f"{name}_std"] = float(np.nanstd(values)) if np.isfinite(values).any() else math.nan
-    row["return_mean"] = float(np.mean([r.mean_return for r in results]))
+    frames = [] if gif is not None else None
+    results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
+                         f"evaluating {run_dir.name}", show_progress)
+    row = table_row({"run": run_dir.name, "checkpoint": str(path), "algo": cfg.algo,
+                     "reward": cfg.reward}, env_cfg, trials, episodes, results,
+                    "greedy" if deterministic else "stochastic")
     row["tables"] = str(run_dir / "eval")
     write_tables(run_dir / "eval", [row])  # the tables first: a failing GIF never loses them
     if gif is not None and frames:
@@ -136,12 +159,49 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     return row
 
 
+class KeepPolicy:
+    """Keep speed, hold lane: what a policy that learned nothing about lanes does."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True, action_masks=None):
+        return np.full(len(obs), KEEP_HOLD), None
+
+
+class RandomLegalPolicy:
+    """Uniform over the legal actions of each CAV."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True, action_masks=None):
+        return np.array([self.rng.choice(np.flatnonzero(m)) for m in action_masks]), None
+
+
+REFERENCE_POLICIES = ("keep", "random", "sumo")
+
+
+def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, episodes: int = 20,
+                       seed: int = 1000, show_progress: bool = True) -> dict[str, Any]:
+    """A reference policy through the same protocol and table (no run folder): ``keep``,
+    ``random``, or ``sumo`` (SUMO's Krauss and LC2013 drive the CAVs, as the HDVs). Every
+    CAV gets a seat (``n_seats = n_slots``), so the policy drives all of them."""
+    if policy not in REFERENCE_POLICIES:
+        raise ValueError(f"--policy {policy!r} is unknown: allowed are {REFERENCE_POLICIES}")
+    if policy == "sumo":
+        env_cfg = env_cfg.replace(cav_control="sumo")
+    venv = make_vec_env(env_cfg, "dr", n_seats=env_cfg.n_slots, in_process=True)
+    agent = RandomLegalPolicy(seed) if policy == "random" else KeepPolicy()
+    results = run_trials(agent, venv, trials, episodes, seed, desc=f"reference {policy}",
+                         show_progress=show_progress)
+    return table_row({"run": f"reference:{policy}", "checkpoint": "", "algo": policy,
+                      "reward": "-"}, env_cfg, trials, episodes, results, "reference")
+
+
 def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """Tables 3-5 layout: one row per run, metrics as mean +- std across trials."""
     out = []
     for r in rows:
         line = {"Algo": r["algo"], "Pene. Rate": f"{100 * r['penetration']:.0f}%",
-                "Rew. Fn.": r["reward"].upper()}
+                "Rew. Fn.": r["reward"].upper(), "Actions": r.get("mode", "greedy")}
         for name in METRIC_NAMES:
             line[METRIC_LABELS[name]] = f"{r[f'{name}_mean']:.2f}±{r[f'{name}_std']:.2f}"
         out.append(line)

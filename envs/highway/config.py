@@ -9,6 +9,7 @@ from typing import Any
 from .validation import check_fields
 
 BACKENDS = ("auto", "libsumo", "traci")
+CAV_CONTROLS = ("policy", "sumo")
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit signed integer
 RENDER_MODES = (None, "human", "rgb_array")
 OBJECTIVES = ("left", "straight", "right")
@@ -56,6 +57,10 @@ class HighwayConfig:
     """Mask a lane change if a vehicle in the target lane is this close (m; authors: 6)."""
     mask_unsafe_lane_changes: bool = True
     """Apply the gap mask above (lane changes off the road are always masked)."""
+    cav_control: str = "policy"
+    """``policy``: the actions drive the CAVs (the paper). ``sumo``: SUMO's Krauss and LC2013
+    drive them as they drive HDVs and actions are ignored, a reference for evaluation
+    (``evaluate.py --policy sumo``); beyond the paper."""
     sumo_safety: bool = False
     """Turn SUMO's own speed and lane-change safety checks back on for CAVs."""
     stall_time: float = 30.0
@@ -101,6 +106,8 @@ class HighwayConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
         if self.lane_change_min_gap < 0:
             raise ValueError(f"lane_change_min_gap={self.lane_change_min_gap!r} must be >= 0")
+        if self.cav_control not in CAV_CONTROLS:
+            raise ValueError(f"cav_control={self.cav_control!r} is unknown: allowed are {CAV_CONTROLS}")
         if self.backend not in BACKENDS:
             raise ValueError(f"backend={self.backend!r} is unknown: allowed are {BACKENDS}")
         if self.render_mode not in RENDER_MODES:

@@ -66,6 +66,7 @@ class HighwayEnv(ParallelEnv):
         self._exit_of_lane = [self._exit_for(lane) for lane in range(cfg.n_lanes)]
         self._zero_obs = np.zeros(self.obs_dim, dtype=np.float32)
         self._sumo: Any = None
+        self._sumo_drives = cfg.cav_control == "sumo"
         self._restart_warned = False
         self.stats: dict[str, int] = {}
         self.step_record: dict[str, Any] = {}
@@ -112,7 +113,7 @@ class HighwayEnv(ParallelEnv):
         goals = [self._goal[k] for k in acting]
         lost = False
         try:
-            lane_cmd = self._apply_actions(acting, acts)
+            lane_cmd = [0] * len(acting) if self._sumo_drives else self._apply_actions(acting, acts)
             self._sumo.simulationStep()
             exits, collided = self._collect()
         except _sumo_errors() as err:
@@ -314,6 +315,8 @@ class HighwayEnv(ParallelEnv):
         self._used.add(k)
         self._goal[k] = self._vinfo[vid][1]
         self._standing[k] = 0.0
+        if self._sumo_drives:  # SUMO's own modes and the objective's route, as an HDV
+            return
         speed_mode, lc_mode = SAFE_MODES if self.config.sumo_safety else UNSAFE_MODES
         self._sumo.vehicle.setSpeedMode(vid, speed_mode)
         self._sumo.vehicle.setLaneChangeMode(vid, lc_mode)
@@ -359,7 +362,7 @@ class HighwayEnv(ParallelEnv):
                     self.stats["cav_released"] += 1
             else:
                 lane, x = res[VAR_LANE_INDEX], res[VAR_LANEPOSITION]
-                if lane != self._route_lane[k] and x > route_zone:
+                if lane != self._route_lane[k] and x > route_zone and not self._sumo_drives:
                     # Route it to the exit its lane feeds, so it never sticks at the road's end.
                     # Only near the end: CAVs make no strategic lane changes, so the route
                     # matters nowhere else, and setRoute on every lane change costs ~20 us.
@@ -432,6 +435,8 @@ class HighwayEnv(ParallelEnv):
         ], dtype=np.float64).reshape(11, m)
         x_prev, v_prev, x, v, gap = cols[:5]
         lane_prev, goal, lane, action, lane_change_cmd, slots = cols[5:].astype(np.int64)
+        if self._sumo_drives:  # nothing was commanded: SUMO's own lane changes count
+            lane_change_cmd = lane - lane_prev
         exit_codes = np.array([exits.get(k, "") for k in acting], dtype=object)
         if exits:
             gap[exit_codes != ""] = np.nan
