@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import time
 
+import torch
+
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.qmix import QMIX
 from sb3_diffrew.vec_env import make_vec_env
@@ -35,14 +37,15 @@ def main() -> None:
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
+    torch.set_num_threads(1)  # as train.py's default
     cfg = HighwayConfig()
     venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True)
     model = TimedQMIX(venv, seed=0, device=args.device)
     start = time.perf_counter()
-    model.learn(total_timesteps=args.episodes * cfg.episode_steps * cfg.n_slots)
+    model.learn(total_timesteps=args.episodes * cfg.episode_steps * venv.n_seats)
     wall = time.perf_counter() - start
     venv.close()
-    env_steps = model.num_timesteps / cfg.n_slots
+    env_steps = model.num_timesteps / venv.n_seats
     updates_per_s = model.n_updates / max(TimedQMIX.update_seconds, 1e-9)
     # Steady state: every episode pays its env steps and one update.
     collect = (wall - TimedQMIX.update_seconds) / model.episodes
