@@ -10,6 +10,10 @@ logged episode over the seconds between them (start-up and SUMO warm-up excluded
 The env-alone rate comes from ``benchmarks/env_speed.py``'s loop, run right before each
 training run. Last line per algorithm:
 ``algo=<a> train_env_steps_per_s=<n> env_only_steps_per_s=<n> ratio=<n>``.
+
+``--baseline-ref 3afae9a`` also times that commit's ``train.py`` (a temporary git worktree, the
+same Python environment: that commit needs ``pip install supersuit==3.11.0``) and prints the
+speedup; code from before ``time_s`` was logged is timed by its own per-episode rate.
 """
 
 from __future__ import annotations
@@ -29,17 +33,21 @@ from benchmarks.env_speed import env_loop  # noqa: E402
 from envs.highway.config import HighwayConfig  # noqa: E402
 
 
-def train_rate(algo: str, episodes: int, extra: list[str], run_dir: Path) -> tuple[float, float]:
-    """(env steps/s between the first and last episode, seconds before the first episode)."""
-    cmd = [sys.executable, str(ROOT / "train.py"), "--algo", algo, "--episodes", str(episodes),
-           "--eval-every", "0", "--checkpoint-every", "0", "--no-progress",
-           "--run-dir", str(run_dir), "--run-name", algo, *extra]
+def train_rate(algo: str, episodes: int, extra: list[str], run_dir: Path,
+               root: Path = ROOT) -> tuple[float, float]:
+    """(env steps/s between the first and last episode, seconds outside training)."""
+    cmd = [sys.executable, str(root / "train.py"), "--algo", algo, "--episodes", str(episodes),
+           "--eval-every", "0", "--no-progress", "--run-dir", str(run_dir), "--run-name", algo,
+           *extra]
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, cwd=root)
     wall = time.perf_counter() - start
     with open(run_dir / algo / "progress.csv") as fh:
         rows = list(csv.DictReader(fh))
     first, last = rows[len(rows) // 10], rows[-1]  # skip the first tenth (QMIX fills its buffer)
+    if "time_s" not in last:  # code before time_s was logged: its own per-episode rate
+        rates = sorted(float(r["env_steps_per_s"]) for r in rows[len(rows) // 10:])
+        return rates[len(rates) // 2], float("nan")
     steps = (int(last["episode"]) - int(first["episode"])) * HighwayConfig().episode_steps
     seconds = float(last["time_s"]) - float(first["time_s"])
     return steps / seconds, wall - float(last["time_s"])
@@ -51,17 +59,34 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=80)
     parser.add_argument("--env-steps", type=int, default=10000, help="steps of the env-alone loop")
     parser.add_argument("--penetration", type=float, default=0.5)
+    parser.add_argument("--baseline-ref", default=None, metavar="GIT_REF",
+                        help="also time train.py of this commit (a temporary git worktree, same "
+                             "Python environment) in the same command, and print the speedup")
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"] + ["--penetration", str(args.penetration)]
     cfg = HighwayConfig(penetration=args.penetration)
     with tempfile.TemporaryDirectory() as tmp:
-        for algo in args.algos:
-            env_only = env_loop(cfg, args.env_steps, seed=0)
-            train, startup = train_rate(algo, args.episodes, extra, Path(tmp))
-            print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final save) "
-                  f"{startup:.1f} s")
-            print(f"algo={algo} train_env_steps_per_s={train:.0f} env_only_steps_per_s={env_only:.0f} "
-                  f"ratio={train / env_only:.3f}", flush=True)
+        base_root = None
+        if args.baseline_ref:
+            base_root = Path(tmp) / "baseline"
+            subprocess.run(["git", "worktree", "add", "--detach", str(base_root), args.baseline_ref],
+                           check=True, cwd=ROOT, capture_output=True)
+        try:
+            for algo in args.algos:
+                env_only = env_loop(cfg, args.env_steps, seed=0)
+                train, startup = train_rate(algo, args.episodes, extra, Path(tmp) / "runs")
+                print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final "
+                      f"save) {startup:.1f} s")
+                if base_root is not None:
+                    base, _ = train_rate(algo, args.episodes, [], Path(tmp) / "base_runs", base_root)
+                    print(f"# {algo}: baseline {args.baseline_ref} train_env_steps_per_s={base:.0f} "
+                          f"speedup={train / base:.2f}")
+                print(f"algo={algo} train_env_steps_per_s={train:.0f} "
+                      f"env_only_steps_per_s={env_only:.0f} ratio={train / env_only:.3f}", flush=True)
+        finally:
+            if base_root is not None:
+                subprocess.run(["git", "worktree", "remove", "--force", str(base_root)], cwd=ROOT,
+                               capture_output=True)
 
 
 if __name__ == "__main__":
