@@ -56,6 +56,9 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
+    # The evaluation worker is forked now, before the model exists: a worker forked later
+    # holds a private copy of the learner's grown heap (~60 MB more, measured).
+    eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 else None
     evaluator = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     try:
@@ -78,7 +81,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
                                     hyperparams_markdown(cfg, hp), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering,
                                 save_replay=cfg.algo == "madqn" or save_replay)
-        evaluator = GreedyEvaluator(run_dir, lambda: _eval_env(cfg, hp), cfg.eval_every,
+        evaluator = GreedyEvaluator(run_dir, lambda: eval_venv, cfg.eval_every,
                                     cfg.eval_episodes, episode_log, saver)
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
         _learn(model, remaining, resume, episode_log, saver, evaluator, run_dir)
@@ -89,8 +92,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             saver.save_as(run_dir / f"best{MODEL_SUFFIX}", episode_log.episodes)
         return final
     finally:
-        if evaluator is not None:
-            evaluator._on_training_end()
+        if eval_venv is not None:
+            eval_venv.close()
         if "model" in locals() and model.logger is not None:
             model.logger.close()
         venv.close()

@@ -14,6 +14,7 @@ CR's learner-side centering, :mod:`sb3_diffrew.centering`).
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import traceback
 from collections.abc import Sequence
@@ -131,6 +132,10 @@ class HighwayVecEnv(VecEnv):
             self.copies: list[Any] = [_LocalCopy(args)]
         else:
             # fork: the learner holds no SUMO, and a forked worker starts in milliseconds.
+            # gc.freeze(): the workers' garbage collector then leaves the inherited objects
+            # alone, so their pages stay shared with the learner (copy-on-write) instead of
+            # being copied into every worker (Python's documented use of freeze before fork).
+            gc.freeze()
             ctx = mp.get_context("fork")
             self.copies = [_RemoteCopy(ctx, args) for _ in range(n_envs)]
         n = self.num_envs
