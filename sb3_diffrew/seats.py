@@ -189,8 +189,8 @@ class SeatedHighway:
         seated = sum(1 for a in acting if a in self._seat_of)
         self._seated_steps += seated
         self._unseated_steps += len(acting) - seated
-        if acting:
-            self._return += float(rewards.get(acting[0], 0.0))
+        if acting:  # the team's reward; with per-CAV credit, the mean over the CAVs
+            self._return += sum(float(rewards.get(a, 0.0)) for a in acting) / len(acting)
             for name, value in infos[acting[0]].get("reward_components", {}).items():
                 self._components[name] += value
 

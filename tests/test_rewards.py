@@ -150,3 +150,19 @@ def test_unknown_reward_name_lists_the_known_ones(make_env):
 def test_bad_reward_config_raises(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         RewardConfig(**kwargs)
+
+
+def test_per_cav_credit_pays_each_cav_its_own_terms_and_averages_to_the_team_components(empty_road):
+    base = empty_road
+    env = make_reward_env(base, "dr", RewardConfig(dr_team=False))
+    for lane, x in ((1, 40.0), (2, 120.0)):  # both straight: in a target lane already
+        base.add_vehicle(True, "straight", lane, x, 15.0)
+    env.step({})
+    slow, fast = base.agents
+    _, rewards, _, _, infos = env.step({slow: 3, fast: 5})  # decelerate vs accelerate
+    assert rewards[fast] > rewards[slow]  # r_a is 1 only for the accelerating CAV
+    components = infos[fast]["reward_components"]
+    assert np.mean([rewards[slow], rewards[fast]]) == pytest.approx(sum(components.values()))
+    team = make_reward_env(base, "dr")
+    _, shared, _, _, _ = team.step({slow: 3, fast: 5})
+    assert shared[slow] == shared[fast]  # the paper's team reward

@@ -49,6 +49,10 @@ class RewardConfig:
     """"Reward for arrival": added per CAV that left the road in a target lane this step."""
     dr_high_speed: float = 0.8
     """r_a (Eq. 20) is 1 when accelerating, or keeping a speed >= this fraction of v_max."""
+    dr_team: bool = True
+    """True (the paper): every CAV gets the team reward mean_i(w1 r_a + w2 r_p) + shared terms.
+    False (beyond the paper): per-CAV credit, each CAV gets its own w1 r_a + w2 r_p and its own
+    arrival reward plus the shared flow and safety terms."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free parameters for a user's own reward callable."""
 

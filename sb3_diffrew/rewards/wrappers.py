@@ -38,6 +38,11 @@ class TeamRewardWrapper(BaseParallelWrapper):
     def team_reward(self, record: dict[str, Any]) -> Components:
         raise NotImplementedError
 
+    def agent_rewards(self, record: dict[str, Any], components: Components) -> np.ndarray | None:
+        """Per acting CAV rewards (in ``record["slots"]`` order), or None: every CAV gets the
+        team reward (the paper)."""
+        return None
+
     def step(self, actions):
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         record = self.env.unwrapped.step_record
@@ -45,10 +50,11 @@ class TeamRewardWrapper(BaseParallelWrapper):
             return obs, rewards, terms, truncs, infos
         components = self.team_reward(record)
         total = float(sum(components.values()))
+        own = self.agent_rewards(record, components)
         names = self.env.unwrapped.possible_agents
-        for k in record["slots"]:
+        for i, k in enumerate(record["slots"]):
             agent = names[k]
-            rewards[agent] = total
+            rewards[agent] = total if own is None else float(own[i])
             infos[agent]["reward_components"] = components
         return obs, rewards, terms, truncs, infos
 
@@ -174,13 +180,21 @@ class DifferentiatedReward(TeamRewardWrapper):
         )
         road_v = record["road_v"]
         r_flow = float(np.mean(road_v)) / self._speed_limit if len(road_v) else 0.0
+        arrived = record["exit"] == "success"
+        self._own = w1 * r_a + w2 * r_p + c.dr_arrival * arrived  # each CAV's own terms
         return {
             "action": w1 * float(np.mean(r_a)),
             "position": w2 * float(np.mean(r_p)),
             "flow": w3 * r_flow,
             "safety": w4 * float(record["n_collided"]),
-            "arrival": c.dr_arrival * float(np.sum(record["exit"] == "success")),
+            # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
+            "arrival": c.dr_arrival * float(np.sum(arrived) if c.dr_team else np.mean(arrived)),
         }
+
+    def agent_rewards(self, record: dict[str, Any], components: Components) -> np.ndarray | None:
+        if self.reward_config.dr_team:
+            return None
+        return self._own + components["flow"] + components["safety"]
 
 
 class CallableReward(TeamRewardWrapper):
