@@ -148,14 +148,15 @@ class EpisodeLogger(BaseCallback):
 
 
 class CheckpointSaver(BaseCallback):
-    """Every ``every`` episodes: the model, the learner-side reward state (CR's centering)
-    in the checkpoint's ``.json``, and (DQN, or asked for) the replay buffer."""
+    """Every ``every`` episodes: the model, the learner-side reward state (CR's centering,
+    MAPPO's return scaling) in the checkpoint's ``.json``, and (DQN, or asked for) the replay
+    buffer."""
 
     def __init__(self, run_dir: Path, every: int, logger_cb: EpisodeLogger, centering=None,
-                 save_replay: bool = False) -> None:
+                 scaling=None, save_replay: bool = False) -> None:
         super().__init__()
         self.run_dir, self.every, self.episode_log = Path(run_dir), every, logger_cb
-        self.centering, self.save_replay = centering, save_replay
+        self.centering, self.scaling, self.save_replay = centering, scaling, save_replay
         self._last = logger_cb.episodes
 
     def _on_step(self) -> bool:
@@ -176,7 +177,8 @@ class CheckpointSaver(BaseCallback):
         """The model at ``path`` (atomic), then its ``.json``: episodes, reward state, steps."""
         save_model_file(self.model, path)
         state = self.centering.get_reward_state() if self.centering is not None else {}
-        save_sidecar(path, {"episodes": episodes, "reward_state": state,
+        scaling = self.scaling.get_reward_state() if self.scaling is not None else {}
+        save_sidecar(path, {"episodes": episodes, "reward_state": state, "return_scaling": scaling,
                             "num_timesteps": int(self.model.num_timesteps)})
 
 

@@ -1,4 +1,6 @@
-"""CR's reward centering in the learner process, as a VecEnv wrapper (like SB3's VecNormalize).
+"""Learner-side reward transforms, as VecEnv wrappers with their state saved beside the model.
+
+``VecRewardCentering``: CR's reward centering in the learner process (like SB3's VecNormalize).
 
 The env copies compute GR; this wrapper subtracts ONE estimate r_bar of the average reward
 (Naik et al. 2024), updated from every copy's team reward in turn, so ``n_envs`` copies share
@@ -13,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
 
 from .rewards import RewardCentering, RewardConfig
 
@@ -26,7 +28,7 @@ class VecRewardCentering(VecEnvWrapper):
         c = config or RewardConfig()
         self.centering = RewardCentering(c.cr_mode, c.cr_beta, c.cr_offset, c.cr_initial)
         self.training = training
-        self.n_seats = venv.n_seats
+        self._seats = venv.n_seats  # private: SB3's attribute lookup refuses shadowed names
         self._episode_offset = np.zeros(venv.num_envs // venv.n_seats)
 
     def reset(self) -> np.ndarray:
@@ -36,7 +38,7 @@ class VecRewardCentering(VecEnvWrapper):
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
         team, acted = self.venv.team_rewards()
-        m = self.n_seats
+        m = self._seats
         for c, reward in enumerate(team):
             if not math.isnan(reward):
                 centered = self.centering(reward) if self.training else reward - self.centering.r_bar
@@ -56,3 +58,23 @@ class VecRewardCentering(VecEnvWrapper):
 
     def set_reward_state(self, state: dict[str, float]) -> None:
         self.centering.load_state_dict(state)
+
+
+class VecReturnScaling(VecNormalize):
+    """Rewards divided by the running standard deviation of the discounted return (SB3 2.9's
+    ``VecNormalize`` with ``norm_obs=False``, clipped to +-10), so the critic regresses
+    returns of order 1 instead of ~10^4 (the paper is silent; MAPPO implementations normalise
+    values). Its running statistics are saved as JSON beside each checkpoint (SB3's own
+    ``save`` would pickle the wrapper) and restored on resume; evaluation does not need it."""
+
+    def __init__(self, venv, gamma: float) -> None:
+        super().__init__(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+
+    def get_reward_state(self) -> dict[str, float]:
+        rms = self.ret_rms
+        return {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
+
+    def set_reward_state(self, state: dict[str, float]) -> None:
+        self.ret_rms.mean = np.float64(state["mean"])
+        self.ret_rms.var = np.float64(state["var"])
+        self.ret_rms.count = float(state["count"])

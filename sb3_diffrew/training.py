@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 
 from .algos import build_model, default_hyperparams, load_model_file, make_algo_env
 from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard
-from .centering import VecRewardCentering
+from .centering import VecReturnScaling, VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
 
@@ -61,6 +61,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 else None
     evaluator = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
+    scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
         start_episode = 0
         if resume:
@@ -69,6 +70,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             trim_progress(run_dir, start_episode)  # rows past the checkpoint would come twice
             if side.get("reward_state") and centering is not None:
                 centering.set_reward_state(side["reward_state"])
+            if side.get("return_scaling") and scaling is not None:
+                scaling.set_reward_state(side["return_scaling"])
             venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
         else:
             save_config(run_dir, cfg)
@@ -79,7 +82,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode)]))
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, hp), show_progress)
-        saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering,
+        saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
                                 save_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, lambda: eval_venv, cfg.eval_every,
                                     cfg.eval_episodes, episode_log, saver)

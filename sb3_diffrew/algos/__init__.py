@@ -32,6 +32,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "max_grad_norm": 10.0,
         "net_arch": [64, 64],
         "central_critic": False,  # True: the critic also sees the global state (MAPPO proper)
+        # rewards / running std of the return (paper silent; measured: take-off after ~600
+        # episodes instead of ~2000, see README); False gives the raw rewards
+        "normalize_reward": True,
     },
     "madqn": {
         "learning_rate": 3e-4,        # Table 2 (RMSprop)
@@ -174,6 +177,10 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
         venv = VecRewardCentering(venv, reward_config, training=training)
         if reward_state:
             venv.set_reward_state(reward_state)
+    if hp.get("normalize_reward") and training:
+        from ..centering import VecReturnScaling
+
+        venv = VecReturnScaling(venv, gamma=hp["gamma"])
     if algo == "mappo" and hp.get("central_critic"):
         from .central_critic import StateAugmentedVecEnv
 
