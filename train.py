@@ -31,7 +31,7 @@ from sb3_diffrew.run import (
     save_config,
 )
 
-DEFAULT_EPISODES = 1000  # about 10 minutes of MAPPO on 2 cores (see README)
+DEFAULT_EPISODES = 2000  # MAPPO + DR at 50 %: greedy success > 90 % (README), ~4 min on 2 cores
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argparse.ArgumentParser]:
