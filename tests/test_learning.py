@@ -1,40 +1,24 @@
-"""A learning check (slow): MAPPO + DR at 100 % penetration beats a random policy."""
+"""A learning check (slow): MAPPO + DR at 50 % learns to change lanes, and its greedy policy
+beats the keep-lane reference by far, without collisions."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 import train
-from sb3_diffrew.evaluation import load_checked_model, resolve_checkpoint, run_episodes
-from sb3_diffrew.run import load_config
-from sb3_diffrew.vec_env import make_vec_env
-
-
-class RandomLegalPolicy:
-    def __init__(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=True, action_masks=None):
-        return np.array([self.rng.choice(np.flatnonzero(m)) for m in action_masks]), None
+from envs.highway.config import HighwayConfig
+from sb3_diffrew.evaluation import evaluate_reference, evaluate_run
 
 
 @pytest.mark.slow
-def test_mappo_dr_beats_random_success_rate(tmp_path):
-    argv = ["--algo", "mappo", "--reward", "dr", "--penetration", "1.0", "--episodes", "400",
-            "--run-dir", str(tmp_path), "--run-name", "learn", "--eval-every", "100",
+def test_mappo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
+    # 1200 episodes: about 2.5 minutes here; the default main job trains 2000 (README).
+    argv = ["--episodes", "1200", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress"]
     assert train.main(argv) == 0
-    run, path = resolve_checkpoint(tmp_path / "learn")
-    cfg = load_config(run)
-    env = make_vec_env(cfg.env_config, "dr", cfg.reward_cfg, n_seats=cfg.n_seats, in_process=True)
-    model = load_checked_model(cfg, path, env)
-
-    def success(policy, seed: int) -> float:
-        env.seed(seed)
-        return run_episodes(policy, env, 10).metrics["success_rate"]
-
-    trained = [success(model, 500 + s) for s in range(3)]
-    random = [success(RandomLegalPolicy(s), 500 + s) for s in range(3)]
-    env.close()
-    assert np.mean(trained) > np.mean(random) + 5.0, (trained, random)
+    trained = evaluate_run(tmp_path / "learn", trials=3, episodes=10, seed=500, show_progress=False)
+    keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=10,
+                              seed=500, show_progress=False)
+    assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 25.0, (trained, keep)
+    assert trained["lc_freq_mean"] > 0.0
+    assert trained["collisions_per_cav_mean"] <= 0.05
