@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -133,20 +134,30 @@ def _resume_model(cfg: RunConfig, hp: dict[str, Any], run_dir: Path, venv, devic
         try:
             model = load_model_file(cfg.algo, ckpt, venv, hp, env_cfg.episode_steps, cfg.n_seats,
                                     cfg.seed, device)
-            replay = run_dir / REPLAY_FILE
-            if replay.exists() and cfg.algo in ("madqn", "qmix"):
-                if cfg.algo == "qmix":
-                    model.load_replay_buffer(replay)
-                else:
-                    load_replay(model.replay_buffer, replay)
-        except UnsafeOrUnreadableModel as err:
+            side = load_sidecar(ckpt)
+        except (UnsafeOrUnreadableModel, ValueError) as err:  # ValueError: a broken .json
             if len(candidates) == 1:
-                raise
+                raise UnsafeOrUnreadableModel(f"{ckpt}: {err}") from err
             warnings.warn(f"skipping checkpoint {ckpt.name}: {err}", RuntimeWarning, stacklevel=2)
             continue
         print(f"resuming from {ckpt}")
-        return model, load_sidecar(ckpt)
+        _load_replay(cfg.algo, model, run_dir / REPLAY_FILE)
+        return model, side
     raise UnsafeOrUnreadableModel(f"no readable checkpoint in {run_dir / 'checkpoints'}")
+
+
+def _load_replay(algo: str, model, path: Path) -> None:
+    if algo not in ("madqn", "qmix") or not path.exists():
+        return
+    try:
+        if algo == "qmix":
+            model.load_replay_buffer(path)
+        else:
+            load_replay(model.replay_buffer, path)
+    except (UnsafeOrUnreadableModel, ValueError, OSError, KeyError, zipfile.BadZipFile) as err:
+        raise UnsafeOrUnreadableModel(
+            f"{path} cannot be used ({err}); it was not loaded. Move it away to resume with an "
+            "empty replay buffer") from err
 
 
 def trim_progress(run_dir: Path, episodes: int) -> None:

@@ -87,6 +87,16 @@ def test_a_replay_buffer_that_would_need_pickle_is_refused_not_run(tmp_path, mon
     np.savez(replay, observations=np.array([_Payload()], dtype=object))
     assert exit_code(train.main, ["--resume", str(run), "--episodes", "2", "--no-progress"]) == 2
     assert not marker.exists()
+    replay.rename(run / "unsafe_replay.npz")  # as the message says: move it away to go on
+    assert train.main(["--resume", str(run), "--episodes", "2", "--no-progress"]) == 0
+
+
+def test_a_broken_checkpoint_json_is_skipped_like_a_broken_model(tmp_path):
+    run = run_train(tmp_path, "mappo", "dr", episodes=2)
+    sides = sorted((run / "checkpoints").glob("ep_*.json"))
+    sides[-1].write_text("{not json")
+    with pytest.warns(RuntimeWarning, match="skipping checkpoint"):
+        assert train.main(["--resume", str(run), "--episodes", "3", "--no-progress"]) == 0
 
 
 # --- 3 and 9: NaN, inf and wrong types are refused early -------------------------------------

@@ -387,5 +387,5 @@ class QMIX:
         np.savez(Path(path), **self.buffer.state_dict())
 
     def load_replay_buffer(self, path: str | Path) -> None:
-        with np.load(Path(path)) as data:
+        with np.load(Path(path), allow_pickle=False) as data:
             self.buffer.load_state_dict(dict(data))
