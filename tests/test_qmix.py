@@ -148,3 +148,11 @@ def test_same_seed_gives_the_same_learning_curve_on_cpu():
     a, b, c = losses(3), losses(3), losses(4)
     assert all(th.equal(x, y) for x, y in zip(a, b))
     assert not all(th.equal(x, y) for x, y in zip(a, c))
+
+
+def test_learn_shows_sb3s_progress_bar_when_asked(capsys):
+    model = QMIX(make_vec(copies=1), seed=0, batch_size=2, learning_starts_episodes=2,
+                 buffer_size=8, hidden_dim=8, mixer_embed_dim=4, hypernet_dim=8)
+    model.learn(total_timesteps=2 * 2 * 6, progress_bar=True)
+    assert model.episodes == 6
+    assert "24/24" in capsys.readouterr().out

@@ -17,7 +17,7 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 from safetensors.torch import load_file
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ProgressBarCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 
@@ -206,7 +206,10 @@ class QMIX:
         if reset_num_timesteps:
             self.num_timesteps = 0
         target = self.num_timesteps + int(total_timesteps)
-        callback = CallbackList(callback if isinstance(callback, list) else [callback] if callback else [])
+        callbacks = callback if isinstance(callback, list) else [callback] if callback else []
+        if progress_bar:  # SB3's bar over the time steps, as the SB3 algorithms show it
+            callbacks = [*callbacks, ProgressBarCallback()]
+        callback = CallbackList(callbacks)
         callback.init_callback(self)
         callback.on_training_start(locals(), globals())
         obs = env.reset()
