@@ -80,10 +80,17 @@ Arguments
 
 Rendering
     ``render_mode="rgb_array"``: a top-down image drawn from vehicle states (headless);
-    ``render_mode="human"``: sumo-gui through TraCI.
+    ``render_mode="human"``: sumo-gui through TraCI (needs a display; says so at once).
+
+Backends and SUMO-driven CAVs
+    ``backend="auto"`` (default) runs libsumo while this process runs no other highway env and
+    TraCI, with a one-line notice, for a second one (two envs side by side just work).
+    ``cav_control="sumo"`` (beyond the paper) lets SUMO's Krauss and LC2013 drive the CAVs as
+    they drive HDVs; actions are ignored and ``lane_change_cmd`` records SUMO's lane changes.
+    A SUMO that fails or stops answering (TraCI, 60 s) is replaced (``stats["sumo_restarts"]``).
 
 Version history
-    v0: first release (SUMO 1.28).
+    v0: first release (SUMO 1.28). Masks became int8; ``backend="auto"``; ``cav_control``.
 """
 
 from __future__ import annotations
