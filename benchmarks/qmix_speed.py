@@ -34,7 +34,7 @@ class TimedQMIX(QMIX):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=80)
-    parser.add_argument("--n-envs", type=int, default=2)
+    parser.add_argument("--n-envs", type=int, default=4)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as train.py's default
