@@ -1,6 +1,6 @@
 """QMIX training throughput on the highway env at the default scenario and Table 2 settings.
 
-    python benchmarks/qmix_speed.py [--episodes 80] [--n-envs 2]
+    python benchmarks/qmix_speed.py [--episodes 80] [--n-envs 4]
 
 Collects --episodes episodes with learning on (updates start once ``batch_size`` episodes are
 stored, so the first 32 episodes are collection only) and reports env steps/s (steps of one
