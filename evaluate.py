@@ -27,14 +27,19 @@ from sb3_diffrew.evaluation import (
     CheckpointError,
     evaluate_reference,
     evaluate_run,
+    resolve_checkpoint,
     table_frame,
     write_tables,
 )
-from sb3_diffrew.run import find_run_dir, latest_checkpoint, load_config, named_model
+from sb3_diffrew.run import find_run_dir, load_config
 
 
 def has_model(run: Path) -> bool:
-    return (named_model(run, "best") or named_model(run, "final") or latest_checkpoint(run)) is not None
+    try:
+        resolve_checkpoint(run)
+    except CheckpointError:
+        return False
+    return True
 
 
 def latest_run(root: Path) -> Path:

@@ -30,6 +30,7 @@ from sb3_diffrew.run import (
     record_command,
     save_config,
 )
+from sb3_diffrew.seats import check_n_seats
 
 DEFAULT_EPISODES = 2000  # MAPPO + DR at 50 %: greedy success > 90 % (README), ~4 min on 2 cores
 
@@ -97,7 +98,8 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     overrides = parse_overrides(args.set)
     env = {"penetration": args.penetration, "flow_per_lane": args.flow_per_lane, **overrides["env"]}
     # Resolved: every field with its value, defaults included, so config.yaml says it all.
-    env = HighwayConfig.from_dict(env).to_dict()
+    env_config = HighwayConfig.from_dict(env)
+    env = env_config.to_dict()
     reward_config = RewardConfig.from_dict(overrides["reward_config"]).to_dict()
     check_hyperparams(args.algo, overrides["hyperparams"])
     hyperparams = {**default_hyperparams(args.algo), **overrides["hyperparams"]}
@@ -109,9 +111,7 @@ def build_config(args: argparse.Namespace) -> RunConfig:
         raise ValueError("--checkpoint-every and --eval-every must be >= 0 (0: off)")
     if args.eval_every > 0 and args.eval_episodes < 1:
         raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
-    if not 1 <= args.n_seats <= env["n_slots"]:
-        raise ValueError(f"--n-seats={args.n_seats} is out of range: allowed is 1..n_slots "
-                         f"({env['n_slots']})")
+    check_n_seats(args.n_seats, env_config)
     return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=episodes,
                      n_envs=args.n_envs, n_seats=args.n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
@@ -150,7 +150,8 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
             raise ValueError(f"run folder {run_dir} exists already; use --resume {run_dir} "
                              "to continue it or pick another --run-name")
         return cfg, run_dir
-    ignored = given_options(parser, argv) - RESUME_FLAGS
+    given = given_options(parser, argv)
+    ignored = given - RESUME_FLAGS
     if ignored:
         flags = ", ".join(sorted("--" + name.replace("_", "-") for name in ignored))
         raise ValueError(f"{flags} cannot change a resumed run (its config.yaml decides); "
@@ -161,6 +162,8 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
         if args.episodes < 1:
             raise ValueError(f"--episodes={args.episodes} must be >= 1")
         cfg.episodes = args.episodes  # extend the budget of a resumed run (saved below)
+    if "device" in given:
+        cfg.device = args.device  # where to go on training is the resuming machine's choice
     return cfg, run_dir
 
 

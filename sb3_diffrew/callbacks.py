@@ -183,18 +183,17 @@ class CheckpointSaver(BaseCallback):
 
 
 class GreedyEvaluator(BaseCallback):
-    """Every ``every`` episodes, greedy episodes on a separate env process; keeps ``best``
-    by success rate (ties: team return)."""
+    """Every ``every`` episodes, greedy episodes on ``venv`` (a separate env process, owned by
+    the caller); keeps ``best`` by success rate (ties: team return)."""
 
-    def __init__(self, run_dir: Path, make_env, every: int, n_episodes: int,
+    def __init__(self, run_dir: Path, venv, every: int, n_episodes: int,
                  logger_cb: EpisodeLogger, saver: CheckpointSaver) -> None:
         super().__init__()
         self.saver = saver
-        self.run_dir, self.make_env, self.every, self.n_episodes = Path(run_dir), make_env, every, n_episodes
+        self.run_dir, self.venv, self.every, self.n_episodes = Path(run_dir), venv, every, n_episodes
         self.episode_log = logger_cb
         self._last = logger_cb.episodes
         self.best: tuple[float, float] = (-math.inf, -math.inf)
-        self.venv = None
 
     def _on_step(self) -> bool:
         if self.every > 0 and self.episode_log.episodes - self._last >= self.every:
@@ -203,8 +202,6 @@ class GreedyEvaluator(BaseCallback):
 
     def evaluate(self) -> dict[str, float]:
         self._last = self.episode_log.episodes
-        if self.venv is None:
-            self.venv = self.make_env()
         own = unwrap_vec_wrapper(self.venv, VecRewardCentering)
         if own is not None and self.saver.centering is not None:  # CR: the estimate so far, frozen
             own.set_reward_state(self.saver.centering.get_reward_state())
@@ -223,8 +220,3 @@ class GreedyEvaluator(BaseCallback):
             best = self.run_dir / f"best{MODEL_SUFFIX}"
             self.saver.save_as(best, ep)
         return metrics
-
-    def _on_training_end(self) -> None:
-        if self.venv is not None:
-            self.venv.close()
-            self.venv = None

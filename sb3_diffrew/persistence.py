@@ -89,13 +89,16 @@ def save_sb3_model(model, path: Path, algo: str) -> None:
     atomic_save_file(tensors, path, meta)
 
 
-def load_sb3_model(model, path: Path, algo: str) -> None:
-    """Fill a freshly built ``model`` with the weights, optimiser and counters at ``path``."""
-    meta = read_metadata(path)
+def check_sb3_metadata(meta: dict[str, str], path: Path, algo: str) -> None:
     if meta.get("format") != FORMAT or meta.get("algo") != algo:
         raise UnsafeOrUnreadableModel(
             f"{path} is not an sb3-diffrew {algo} model (format {meta.get('format')!r}, "
             f"algo {meta.get('algo')!r})")
+
+
+def load_sb3_model(model, path: Path, meta: dict[str, str]) -> None:
+    """Fill a freshly built ``model`` with the weights, optimiser and counters at ``path``
+    (``meta``: its checked metadata, :func:`read_metadata` and :func:`check_sb3_metadata`)."""
     obs_dim = int(meta["obs_dim"])
     if (obs_dim,) != tuple(model.observation_space.shape):
         raise UnsafeOrUnreadableModel(

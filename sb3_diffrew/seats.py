@@ -34,7 +34,7 @@ from envs.highway.config import HighwayConfig
 from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
 
 from .metrics import MetricsAccumulator
-from .rewards import RewardConfig, TeamRewardWrapper, make_reward_env
+from .rewards import RewardConfig, make_reward_env
 
 
 @dataclass
@@ -54,12 +54,12 @@ class SeatStep:
     acted: np.ndarray | None = None  # (M,) bool: the seats whose CAV acted (and got the reward)
 
 
-def reward_wrapper_of(env) -> TeamRewardWrapper | None:
-    while env is not None:
-        if isinstance(env, TeamRewardWrapper):
-            return env
-        env = getattr(env, "env", None)
-    return None
+def check_n_seats(n_seats: int, env_config: HighwayConfig) -> None:
+    """Seats must be a positive integer no larger than the env's slots."""
+    if isinstance(n_seats, bool) or not isinstance(n_seats, int) \
+            or not 1 <= n_seats <= env_config.n_slots:
+        raise ValueError(f"n_seats={n_seats!r} is out of range: allowed is 1..n_slots "
+                         f"({env_config.n_slots})")
 
 
 def seat_state_dim(env_config: HighwayConfig, n_seats: int) -> int:
@@ -73,12 +73,9 @@ class SeatedHighway:
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_seats: int = 8,
                  with_state: bool = False) -> None:
-        if not 1 <= n_seats <= env_config.n_slots:
-            raise ValueError(f"n_seats={n_seats!r} is out of range: allowed is 1..n_slots "
-                             f"({env_config.n_slots})")
+        check_n_seats(n_seats, env_config)
         self.base = HighwayEnv(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
-        self.reward = reward_wrapper_of(self.env)
         self.n_seats, self.with_state = n_seats, with_state
         self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
         self._episode_steps = env_config.episode_steps
@@ -86,11 +83,8 @@ class SeatedHighway:
         self._seat_of: dict[str, int] = {}  # agent (env slot) -> seat
         self._occupant: list[str | None] = [None] * n_seats
         self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
+        self._empty_masks = np.tile(ONLY_KEEP_HOLD, (n_seats, 1))
         self._new_episode()
-
-    @staticmethod
-    def obs_dim_of(env_config: HighwayConfig) -> int:
-        return ob.N_OWN + env_config.max_neighbours * ob.N_NBR_COLS
 
     def _new_episode(self) -> None:
         self._metrics = MetricsAccumulator(self._step_length, self.base.config.d_max)
@@ -136,7 +130,9 @@ class SeatedHighway:
         self._cooling = freed
         self._seat_new(obs)
         out = self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)
-        out.team_reward, out.acted = (next(iter(rew.values())) if rew else float("nan")), acted
+        # The first seated CAV's reward: the team reward (CR's centering reads it).
+        out.team_reward = next(iter(rew.values())) if rew else float("nan")
+        out.acted = acted
         return out
 
     # --- seats ----------------------------------------------------------------------------
@@ -154,7 +150,7 @@ class SeatedHighway:
                 end: bool = False) -> SeatStep:
         m = self.n_seats
         out_obs = np.zeros((m, self.obs_dim), dtype=np.float32)
-        masks = np.tile(ONLY_KEEP_HOLD, (m, 1))
+        masks = self._empty_masks.copy()
         for agent, seat in self._seat_of.items():
             out_obs[seat] = obs[agent]
             masks[seat] = infos[agent]["action_mask"]
@@ -175,7 +171,7 @@ class SeatedHighway:
     def _state(self, seat_obs: np.ndarray) -> np.ndarray:
         occupied = np.zeros((self.n_seats, 1), dtype=np.float32)
         occupied[list(self._seat_of.values())] = 1.0
-        traffic = self.base.state()[-(self.base.config.n_lanes + 1):]
+        traffic = self.base.traffic_state()
         per_seat = np.concatenate([occupied, seat_obs[:, : ob.N_OWN]], axis=1)
         return np.concatenate([per_seat.ravel(), traffic]).astype(np.float32)
 
@@ -212,4 +208,4 @@ class SeatedHighway:
         return self.base.render()
 
 
-__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "seat_state_dim"]
+__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "check_n_seats", "seat_state_dim"]

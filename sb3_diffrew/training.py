@@ -57,13 +57,13 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
-    # The evaluation worker is forked now, before the model exists: a worker forked later
-    # holds a private copy of the learner's grown heap (~60 MB more, measured).
-    eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 else None
-    evaluator = None
+    eval_venv = model = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
+        # The evaluation worker is forked now, before the model exists: a worker forked later
+        # holds a private copy of the learner's grown heap (~60 MB more, measured).
+        eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 else None
         start_episode = 0
         if resume:
             model, side = _resume_model(cfg, hp, run_dir, venv, device, resume)
@@ -85,8 +85,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
                                     hyperparams_markdown(cfg, hp), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
                                 save_replay=cfg.algo == "madqn" or save_replay)
-        evaluator = GreedyEvaluator(run_dir, lambda: eval_venv, cfg.eval_every,
-                                    cfg.eval_episodes, episode_log, saver)
+        evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
+                                    episode_log, saver)
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
         _learn(model, remaining, resume, episode_log, saver, evaluator, run_dir)
         saver.save(episode_log.episodes)
@@ -98,7 +98,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     finally:
         if eval_venv is not None:
             eval_venv.close()
-        if "model" in locals() and model.logger is not None:
+        if model is not None:
             model.logger.close()
         venv.close()
 

@@ -24,10 +24,11 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 
 from .rewards import RewardConfig
-from .seats import SeatedHighway, SeatStep, seat_state_dim
+from .seats import SeatedHighway, SeatStep, check_n_seats, seat_state_dim
 
 DEFAULT_SEATS = 8
 
@@ -116,15 +117,13 @@ class HighwayVecEnv(VecEnv):
             raise ValueError(f"n_envs={n_envs!r} must be >= 1")
         if in_process and n_envs != 1:
             raise ValueError("in_process=True runs one copy (libsumo: one simulation per process)")
-        if not 1 <= n_seats <= env_config.n_slots:
-            raise ValueError(f"n_seats={n_seats!r} is out of range: allowed is 1..n_slots "
-                             f"({env_config.n_slots})")
+        check_n_seats(n_seats, env_config)  # here, before any worker starts
         args = {"env_config": env_config, "reward": reward, "reward_config": reward_config,
                 "n_seats": n_seats, "with_state": with_state}
         self.n_copies, self.n_seats, self.with_state = n_envs, n_seats, with_state
         self.episode_steps, self.step_length = env_config.episode_steps, env_config.step_length
         self.state_dim = seat_state_dim(env_config, n_seats)
-        obs_dim = SeatedHighway.obs_dim_of(env_config)
+        obs_dim = ob.obs_dim(env_config.max_neighbours)
         obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self._render_mode = env_config.render_mode
         super().__init__(n_envs * n_seats, obs_space, spaces.Discrete(9))
@@ -145,7 +144,6 @@ class HighwayVecEnv(VecEnv):
         self._team = np.full(n_envs, np.nan)
         self._acted = np.zeros(n, dtype=bool)
         self._pending_seed: int | None = None
-        self._actions: np.ndarray | None = None
         self.closed = False
 
     # --- SB3 VecEnv API -----------------------------------------------------------------

@@ -304,4 +304,7 @@ def test_flags_that_cannot_change_a_resumed_run_exit_2(tmp_path, capsys):
     run = run_train(tmp_path, "mappo", "dr", episodes=1)
     assert exit_code(train.main, ["--resume", str(run), "--algo", "madqn"]) == 2
     assert "--algo" in capsys.readouterr().err
-    assert exit_code(train.main, ["--resume", str(run), "--episodes=3", "--no-progress"]) == 0
+    assert exit_code(train.main, ["--resume", str(run), "--episodes=3", "--device", "auto",
+                                  "--no-progress"]) == 0
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["episodes"] == 3 and saved["device"] == "auto"  # honoured, not ignored

@@ -52,7 +52,7 @@ class HighwayEnv(ParallelEnv):
         self.possible_agents = [f"cav_{k}" for k in range(cfg.n_slots)]
         self.agent_name_mapping = {a: k for k, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self.obs_dim = ob.N_OWN + cfg.max_neighbours * ob.N_NBR_COLS
+        self.obs_dim = ob.obs_dim(cfg.max_neighbours)
         self.state_dim = cfg.n_slots * (1 + ob.N_OWN) + cfg.n_lanes + 1
         self._obs_space = spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
         self._act_space = spaces.Discrete(9)
@@ -163,11 +163,15 @@ class HighwayEnv(ParallelEnv):
         per_slot[live, 0] = 1.0
         if live:
             per_slot[live, 1:] = np.stack([self._last_rows[k][: ob.N_OWN] for k in live])
-        road = self._road
+        return np.concatenate([per_slot.ravel(), self.traffic_state()])
+
+    def traffic_state(self) -> np.ndarray:
+        """The traffic part of ``state()``: vehicles per lane / 10, mean speed / v_max."""
+        self._require_started("traffic_state()")
+        cfg, road = self.config, self._road
         lane_counts = np.bincount(road["lane"], minlength=cfg.n_lanes)[: cfg.n_lanes]
         mean_v = sum(road["v"]) / len(road["v"]) / cfg.speed_limit if road["v"] else 0.0
-        traffic = np.concatenate([lane_counts / 10.0, [mean_v]])
-        return np.concatenate([per_slot.ravel(), traffic]).astype(np.float32)
+        return np.concatenate([lane_counts / 10.0, [mean_v]]).astype(np.float32)
 
     def action_masks(self) -> dict[str, np.ndarray]:
         """Masks of the live agents, as given in the last ``infos[agent]["action_mask"]``."""

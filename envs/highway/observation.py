@@ -37,6 +37,11 @@ GOAL_ONEHOT = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 SQRT2 = 2.0**0.5
 
 
+def obs_dim(max_neighbours: int) -> int:
+    """Length of one observation: own features then ``max_neighbours`` neighbour rows."""
+    return N_OWN + max_neighbours * N_NBR_COLS
+
+
 @dataclass(frozen=True)
 class ObsParams:
     road_length: float

@@ -223,7 +223,7 @@ def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: in
                     seed: int, device: str):
     """The model at ``path`` rebuilt for ``venv``; unpickles nothing. Raises
     :class:`~sb3_diffrew.persistence.UnsafeOrUnreadableModel` for a file it cannot use."""
-    from ..persistence import UnsafeOrUnreadableModel, load_sb3_model, read_metadata
+    from ..persistence import UnsafeOrUnreadableModel, check_sb3_metadata, load_sb3_model, read_metadata
 
     meta = read_metadata(path)  # refuses .zip and damaged files before anything is built
     if algo == "qmix":
@@ -233,10 +233,9 @@ def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: in
             return QMIX.load(path, env=venv, device=device)
         except ValueError as err:
             raise UnsafeOrUnreadableModel(str(err)) from err
-    if meta.get("algo") != algo:
-        raise UnsafeOrUnreadableModel(f"{path} holds a {meta.get('algo')!r} model, not {algo!r}")
+    check_sb3_metadata(meta, path, algo)
     model = build_model(algo, venv, hp, episode_steps, n_seats, seed, device)
-    load_sb3_model(model, path, algo)
+    load_sb3_model(model, path, meta)
     return model
 
 
