@@ -152,6 +152,7 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
                     "greedy" if deterministic else "stochastic")
     row["tables"] = str(run_dir / "eval")
     write_tables(run_dir / "eval", [row])  # the tables first: a failing GIF never loses them
+    write_trials(run_dir / "eval", row, results, seed)
     if gif is not None and frames:
         import imageio.v2 as imageio
 
@@ -206,6 +207,18 @@ def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
             line[METRIC_LABELS[name]] = f"{r[f'{name}_mean']:.2f}±{r[f'{name}_std']:.2f}"
         out.append(line)
     return pd.DataFrame(out)
+
+
+def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], seed: int) -> None:
+    """One line per trial (``eval/trials.csv``): what a report needs to aggregate over seeds
+    and trials (mean +- std, interquartile mean with bootstrap intervals)."""
+    lines = [{"run": row["run"], "checkpoint": row["checkpoint"], "algo": row["algo"],
+              "reward": row["reward"], "penetration": row["penetration"],
+              "flow_per_lane": row["flow_per_lane"], "mode": row["mode"], "trial": i,
+              "trial_seed": seed + i, "episodes": row["episodes"], **r.metrics,
+              "return": r.mean_return} for i, r in enumerate(results)]
+    folder.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(lines).to_csv(folder / "trials.csv", index=False)
 
 
 def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:

@@ -116,6 +116,24 @@ def test_no_one_sample_minibatch_reaches_maskable_ppo():
     assert sum(sizes) == 10 and min(sizes) >= 2
 
 
+def test_rollout_with_one_occupied_sample_gives_no_one_sample_minibatch():
+    # Found in a sweep: an episode in which a single CAV decided once crashed MAPPO (NaN logits).
+    import torch as th
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.mappo import ActiveSlotRolloutBuffer
+
+    buf = ActiveSlotRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
+    for step in range(5):
+        masks = np.zeros((2, 9), bool)
+        masks[1, :] = step == 3  # one occupied sample in the whole rollout
+        buf.add(np.zeros((2, 3)), np.zeros((2, 1)), np.zeros(2), np.zeros(2, bool),
+                th.zeros(2), th.zeros(2), action_masks=masks)
+    buf.compute_returns_and_advantage(th.zeros(2), np.zeros(2, bool))
+    sizes = [len(b.actions) for b in buf.get(256)]
+    assert sizes == [2]
+
+
 def test_central_critic_actor_ignores_the_state_and_critic_reads_it():
     import torch as th
     from gymnasium import spaces

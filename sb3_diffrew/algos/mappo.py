@@ -38,8 +38,8 @@ class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):
             self.generator_ready = True
         active = np.flatnonzero(active_rows(self.action_masks))
         self.active_share = len(active) / len(self.action_masks)
-        if len(active) == 0:  # nothing occupied in this rollout: one harmless batch
-            active = np.arange(min(len(self.action_masks), 2))
+        if len(active) < 2:  # (almost) nothing occupied: one harmless batch of two rows
+            active = np.unique(np.concatenate([active, np.arange(min(len(self.action_masks), 2))]))[:2]
         indices = np.random.permutation(active)
         batch_size = batch_size or len(indices)
         starts = list(range(0, len(indices), batch_size))
