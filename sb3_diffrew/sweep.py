@@ -141,19 +141,25 @@ def trained_episodes(run: Path) -> int:
     return int(head) if head.isdigit() else 0
 
 
-def clear_unstarted(run: Path) -> None:
-    """A run folder left by a crash before its config was written holds only the lock and
-    the command log: nothing trained, so it is cleared and the cell starts anew. Anything
-    else is kept and reported."""
+def prepare_run_folder(folder: Path, run: Path) -> None:
+    """Make ``run`` either resumable (a config and a checkpoint) or absent. A folder left by
+    a crash before its first checkpoint cannot be resumed: a folder holding only the lock and
+    the command log is cleared (nothing was trained), any other is moved to
+    ``<sweep>/abandoned/`` (kept, out of the report's way), and the cell starts anew."""
     if not run.exists():
         return
     leftovers = {p.name for p in run.iterdir()}
+    if (run / "config.yaml").exists() and any((run / "checkpoints").glob("ep_*.safetensors")):
+        return
     if leftovers <= {".lock", "command.txt"}:
         for name in leftovers:
             (run / name).unlink()
+        run.rmdir()
         return
-    raise RuntimeError(f"{run} holds files but no config.yaml ({sorted(leftovers)}): move it "
-                       "away to rerun this cell")
+    target = folder / "abandoned" / f"{run.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    run.rename(target)
+    print(f"{run} had no checkpoint to resume from: moved to {target}", file=sys.stderr)
 
 
 def train_command(spec: SweepSpec, cell: Cell, run: Path) -> list[str]:
@@ -259,8 +265,7 @@ def cell_trainable():
                 return {**json.loads((self.run / DONE_FILE).read_text())["metrics"], "done": True}
             if self.child is None:
                 if self.phase == "train":
-                    if not (self.run / "config.yaml").exists():
-                        clear_unstarted(self.run)
+                    prepare_run_folder(self.folder, self.run)
                     self._start(train_command(self.spec, self.cell, self.run))
                 else:
                     self._start(evaluate_command(self.spec, self.run))

@@ -1,0 +1,44 @@
+"""A report beside the paper's Tables 3-5 and Figure 3, from run folders alone.
+
+    python -m sb3_diffrew.report sweeps/<name> [more sweeps, runs/ or run folders] [--out DIR]
+
+Writes ``report.md`` with, beside it, ``fig3_return.png``, ``fig3_success.png``,
+``fig3_collisions.png`` and the tables as CSV (``tables.csv``, ``improvement.csv``,
+``convergence.csv``, ``claims.csv``, ``missing.csv``). Partial sweeps work: missing cells are
+listed and shown as missing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .claims import judge_claims
+from .collect import Collected, collect
+from .figures import figure
+from .markdown import render
+from .stats import cell_table, convergence_episodes, improvement_table
+
+__all__ = ["build_report", "collect"]
+
+
+def build_report(paths: list[Path], out: Path, reps: int = 2000, window: int = 50) -> Path:
+    """Everything above, into ``out``; returns the path of ``report.md``."""
+    data: Collected = collect(paths)
+    out.mkdir(parents=True, exist_ok=True)
+    cells = cell_table(data, reps)
+    improvement = improvement_table(data, reps)
+    convergence = convergence_episodes(data, window)
+    claims = judge_claims(data, cells, window)
+    missing = data.missing()
+    for name, frame in (("tables", cells), ("improvement", improvement), ("convergence", convergence),
+                        ("claims", claims), ("missing", missing)):
+        frame.to_csv(out / f"{name}.csv", index=False)
+    figures = {}
+    if data.curves:
+        for column, name in (("team_return", "fig3_return.png"), ("success_rate", "fig3_success.png"),
+                             ("collisions_per_cav", "fig3_collisions.png")):
+            figures[column] = figure(data, column, out / name, window).name
+    path = out / "report.md"
+    path.write_text(render(data, cells, improvement, claims, missing, figures, paths, reps, window))
+    return path
+

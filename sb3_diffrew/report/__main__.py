@@ -1,0 +1,37 @@
+"""python -m sb3_diffrew.report PATHS... [--out DIR] [--reps N] [--smooth EPISODES]"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __doc__ as DOC
+from . import build_report
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sb3_diffrew.report", description=DOC.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("paths", nargs="+", type=Path, help="sweep folders, folders of runs, or run folders")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: <sweep>/report for one sweep folder, else report/)")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of each interval")
+    p.add_argument("--smooth", type=int, default=50, help="episodes in the training curves' rolling mean")
+    args = p.parse_args(argv)
+    if args.reps < 10 or args.smooth < 1:
+        p.error("--reps must be >= 10 and --smooth >= 1")
+    out = args.out
+    if out is None:
+        single = len(args.paths) == 1 and (args.paths[0] / "sweep.yaml").exists()
+        out = args.paths[0] / "report" if single else Path("report")
+    try:
+        path = build_report(args.paths, out, args.reps, args.smooth)
+    except FileNotFoundError as err:
+        p.error(str(err))
+    print(f"report: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Read run folders (of a sweep, of ``runs/``, or single ones) into tables the report uses."""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+import yaml
+
+from ..metrics import METRIC_NAMES
+from ..run import CONFIG_FILE, load_config
+
+CELL_KEYS = ["algo", "penetration", "reward"]
+CURVE_COLUMNS = ["episode", "team_return", "success_rate", "collisions_per_cav"]
+
+
+@dataclass
+class Collected:
+    """What the run folders hold: one row per evaluation trial, one training curve per run,
+    and the grid they belong to (missing cells included)."""
+
+    trials: pd.DataFrame  # algo, penetration, reward, seed, trial, METRIC_NAMES..., run
+    curves: dict[tuple[str, float, str, int], pd.DataFrame]  # (algo, pen, reward, seed) -> progress
+    grid: pd.DataFrame  # algo, penetration, reward, seed: every cell expected
+    runs: list[Path] = field(default_factory=list)
+    protocol: set[tuple[int, int]] = field(default_factory=set)  # (trials, episodes) seen
+
+    def missing(self) -> pd.DataFrame:
+        """Expected cells (with seed) that have no evaluation."""
+        have = self.trials[[*CELL_KEYS, "seed"]].drop_duplicates() if len(self.trials) else \
+            pd.DataFrame(columns=[*CELL_KEYS, "seed"])
+        merged = self.grid.merge(have, how="left", indicator=True)
+        return merged[merged["_merge"] == "left_only"].drop(columns="_merge")
+
+
+def find_run_folders(paths: list[Path]) -> tuple[list[Path], list[dict]]:
+    """Run folders under ``paths`` (a run folder, a sweep folder, or a folder of runs), and the
+    specs of the sweep folders among them."""
+    runs: list[Path] = []
+    specs: list[dict] = []
+    for path in map(Path, paths):
+        if not path.exists():
+            raise FileNotFoundError(f"{path} does not exist: give run folders, sweep folders or runs/")
+        if (path / CONFIG_FILE).exists():
+            runs.append(path)
+            continue
+        if (path / "sweep.yaml").exists():
+            specs.append(yaml.safe_load((path / "sweep.yaml").read_text()) or {})
+            path = path / "runs"
+        runs.extend(sorted(p.parent for p in path.glob(f"*/{CONFIG_FILE}")))
+    return runs, specs
+
+
+def collect(paths: list[Path]) -> Collected:
+    runs, specs = find_run_folders(paths)
+    if not runs:
+        raise FileNotFoundError(f"no run folder (with {CONFIG_FILE}) found in {[str(p) for p in paths]}")
+    trial_frames, curves, seen, protocol = [], {}, {}, set()
+    for run in runs:
+        try:
+            cfg = load_config(run)
+        except (ValueError, FileNotFoundError) as err:
+            print(f"warning: skipped {run}: {err}", file=sys.stderr)
+            continue
+        key = (cfg.algo, float(cfg.env["penetration"]), cfg.reward, int(cfg.seed))
+        if key in seen:  # the same cell twice (runs/* holds repeats): the newer one counts
+            print(f"warning: {run} and {seen[key]} are the same cell {key}: using {run}", file=sys.stderr)
+            trial_frames = [f for f in trial_frames if f["run"].iloc[0] != str(seen[key])]
+        seen[key] = run
+        if (run / "progress.csv").exists():
+            curves[key] = pd.read_csv(run / "progress.csv", usecols=CURVE_COLUMNS)
+        trials_csv = run / "eval" / "trials.csv"
+        if trials_csv.exists():
+            frame = pd.read_csv(trials_csv)
+            frame = frame.assign(algo=cfg.algo, penetration=key[1], reward=cfg.reward, seed=key[3],
+                                 run=str(run))
+            protocol.add((int(frame["trial"].nunique()), int(frame["episodes"].iloc[0])))
+            trial_frames.append(frame[[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"]])
+    trials = pd.concat(trial_frames, ignore_index=True) if trial_frames else \
+        pd.DataFrame(columns=[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"])
+    return Collected(trials, curves, expected_grid(specs, list(seen)), runs, protocol)
+
+
+def expected_grid(specs: list[dict], keys: list[tuple[str, float, str, int]]) -> pd.DataFrame:
+    """The sweeps' declared cells, or (plain run folders) every combination of the values seen."""
+    cells = set(keys)
+    for spec in specs:
+        cells |= {(a, float(p), r, int(s)) for a, r, p, s in
+                  itertools.product(spec["algos"], spec["rewards"], spec["penetrations"], spec["seeds"])}
+    if not specs:
+        axes = [sorted({k[i] for k in keys}) for i in range(4)]
+        cells |= set(itertools.product(*axes))
+    return pd.DataFrame(sorted(cells), columns=["algo", "penetration", "reward", "seed"])

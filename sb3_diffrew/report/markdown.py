@@ -1,0 +1,74 @@
+"""``report.md``: claims, Tables 3-5 beside the paper's, P(DR > X), Figure 3."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pandas as pd
+
+from .collect import Collected
+from .stats import TABLE_METRICS
+
+TABLE_NUMBER = {"qmix": 3, "madqn": 4, "mappo": 5}
+HEADERS = {"avg_speed": "Avg. Speed (m/s)", "min_gap": "Min. Gap (m)", "lc_freq": "LC. Freq. (times/min)",
+           "success_rate": "Succ. Rate (%)"}
+
+
+def _num(x: float) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.2f}"
+
+
+def algo_table(cells: pd.DataFrame, grid: pd.DataFrame, algo: str) -> str:
+    expected = grid[grid["algo"] == algo]
+    seeds_expected = expected.groupby(["penetration", "reward"])["seed"].nunique()
+    lines = ["| Pene. Rate | Rew. Fn. | Seeds | " + " | ".join(HEADERS[m] for m in TABLE_METRICS) + " |",
+             "|" + "---|" * (3 + len(TABLE_METRICS))]
+    order = {"gr": 0, "cr": 1, "dr": 2}
+    keys = sorted(seeds_expected.index, key=lambda k: (k[0], order.get(k[1], 9), k[1]))
+    for pen, reward in keys:
+        rows = cells[(cells["algo"] == algo) & (cells["penetration"] == pen) & (cells["reward"] == reward)]
+        if rows.empty:
+            lines.append(f"| {100 * pen:.0f}% | {reward.upper()} | 0/{seeds_expected[(pen, reward)]} | "
+                         + " | ".join("missing" for _ in TABLE_METRICS) + " |")
+            continue
+        parts = []
+        for metric in TABLE_METRICS:
+            r = rows[rows["metric"] == metric].iloc[0]
+            mark = " †" if r["paper_outside_ci"] else ""
+            paper = "" if math.isnan(r["paper_mean"]) else \
+                f"<br>paper {r['paper_mean']:.2f}±{r['paper_std']:.2f}{mark}"
+            parts.append(f"**{_num(r['mean'])}±{_num(r['std'])}**<br>IQM {_num(r['iqm'])} "
+                         f"[{_num(r['ci_low'])}, {_num(r['ci_high'])}]{paper}")
+        seeds = int(rows["seeds"].iloc[0])
+        lines.append(f"| {100 * pen:.0f}% | {reward.upper()} | {seeds}/{seeds_expected[(pen, reward)]} | "
+                     + " | ".join(parts) + " |")
+    return "\n".join(lines)
+
+
+def render(data: Collected, cells: pd.DataFrame, improvement: pd.DataFrame, claims: pd.DataFrame,
+           missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], reps: int,
+           window: int) -> str:
+    protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
+    out = [f"# Report: {', '.join(str(p) for p in paths)}", "",
+           f"{len(data.runs)} run folders; {data.trials['run'].nunique() if len(data.trials) else 0} "
+           f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation.",
+           "", "Each cell: **ours, mean ± std over seeds x trials** (the paper's statistic); the interquartile mean "
+           f"with a 95 % stratified-bootstrap confidence interval over seeds (rliable, {reps} resamples). "
+           "Paper: its Tables 3-5; † marks a paper value outside our interval.", "",
+           "## The paper's claims, judged from these runs", "",
+           claims.to_markdown(index=False), ""]
+    for algo in sorted(data.grid["algo"].unique(), key=lambda a: TABLE_NUMBER.get(a, 9)):
+        number = TABLE_NUMBER.get(algo)
+        title = f"Table {number}: {algo.upper()}" if number else algo.upper()
+        out += [f"## {title}", "", algo_table(cells, data.grid, algo), ""]
+    out += ["## Probability that DR beats GR / CR on success rate", "",
+            "rliable's probability of improvement over (seed x trial) scores, 95 % CI.", ""]
+    out += [improvement.round(3).to_markdown(index=False) if len(improvement) else "no cell has DR and "
+            "another reward evaluated", ""]
+    if figures:
+        out += [f"## Figure 3: training curves (rolling mean over {window} episodes)", ""]
+        out += [f"![{column}]({name})" for column, name in figures.items()] + [""]
+    if len(missing):
+        out += ["## Missing cells", "", missing.to_markdown(index=False), ""]
+    return "\n".join(out)

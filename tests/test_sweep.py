@@ -1,0 +1,136 @@
+"""sweep.py on a real local Ray, and the report built from its run folders."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import sweep
+from sb3_diffrew.report import build_report
+from sb3_diffrew.sweep import DONE_FILE
+
+REPO = Path(__file__).resolve().parent.parent
+TINY = ["--algos", "mappo", "madqn", "--rewards", "dr", "gr", "--penetrations", "0.5", "--seeds", "0",
+        "--episodes", "2", "--eval-trials", "1", "--eval-episodes", "1", "--cpus-per-run", "1",
+        "--num-cpus", "2", "--no-progress"]
+
+
+def run_sweep(args: list[str], sweep_dir: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "sweep.py", *args, "--sweep-dir", str(sweep_dir)], cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def logs(folder: Path) -> dict[str, str]:
+    return {p.name: p.read_text() for p in sorted((folder / "logs").glob("*.log"))}
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("sweeps")
+    done = run_sweep([*TINY, "--name", "tiny"], root)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return root / "tiny"
+
+
+def test_tiny_sweep_trains_and_evaluates_every_cell(tiny_sweep):
+    cells = sorted(p.name for p in (tiny_sweep / "runs").iterdir())
+    assert cells == ["madqn_dr_p0.5_s0", "madqn_gr_p0.5_s0", "mappo_dr_p0.5_s0", "mappo_gr_p0.5_s0"]
+    for name in cells:
+        run = tiny_sweep / "runs" / name
+        assert (run / DONE_FILE).exists() and (run / "config.yaml").exists()
+        assert len(pd.read_csv(run / "progress.csv")) == 2  # the budget, in episodes
+        assert len(pd.read_csv(run / "eval" / "trials.csv")) == 1  # 1 trial
+
+
+def test_report_of_a_sweep_has_every_cell_beside_the_paper(tiny_sweep, tmp_path):
+    report = build_report([tiny_sweep], tmp_path, reps=50, window=1)
+    tables = pd.read_csv(tmp_path / "tables.csv")
+    assert len(tables) == 4 * 4  # 4 cells x the paper's 4 metrics
+    assert tables["paper_mean"].notna().all()  # every cell has the paper's value beside it
+    text = report.read_text()
+    assert "Table 4: MADQN" in text and "Table 5: MAPPO" in text and "missing" not in text.split("##")[3]
+    assert len(pd.read_csv(tmp_path / "claims.csv")) == 5
+    assert len(pd.read_csv(tmp_path / "improvement.csv")) == 2  # DR > GR, per algorithm
+    for png in ("fig3_return.png", "fig3_success.png", "fig3_collisions.png"):
+        assert (tmp_path / png).stat().st_size > 0
+
+
+def test_report_marks_cells_without_an_evaluation_as_missing(tiny_sweep, tmp_path):
+    partial = tmp_path / "partial"
+    shutil.copytree(tiny_sweep, partial)
+    shutil.rmtree(partial / "runs" / "mappo_gr_p0.5_s0" / "eval")
+    build_report([partial], tmp_path / "report", reps=50, window=1)
+    missing = pd.read_csv(tmp_path / "report" / "missing.csv")
+    assert missing[["algo", "reward"]].values.tolist() == [["mappo", "gr"]]
+    assert "| 50% | GR | 0/1 | missing" in (tmp_path / "report" / "report.md").read_text()
+
+
+def test_running_a_finished_sweep_again_trains_nothing(tiny_sweep):
+    before = logs(tiny_sweep)
+    again = run_sweep([*TINY, "--name", "tiny"], tiny_sweep.parent, timeout=60)
+    assert again.returncode == 0, again.stderr
+    assert "are done" in again.stdout
+    assert logs(tiny_sweep) == before  # no train.py or evaluate.py was started
+
+
+def test_sweep_stopped_mid_run_resumes_without_redoing_finished_cells(tmp_path):
+    args = ["--algos", "mappo", "--rewards", "dr", "gr", "--penetrations", "0.5", "--seeds", "0",
+            "--episodes", "30", "--eval-trials", "1", "--eval-episodes", "1", "--cpus-per-run", "1",
+            "--num-cpus", "2", "--max-concurrent", "1", "--no-progress", "--name", "stop"]
+    folder = tmp_path / "stop"
+    proc = subprocess.Popen([sys.executable, "sweep.py", *args, "--sweep-dir", str(tmp_path)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 240
+    runs = folder / "runs"
+    while time.monotonic() < deadline:  # one cell done, the other one training
+        done = list(runs.glob(f"*/{DONE_FILE}")) if runs.exists() else []
+        started = [p for p in runs.glob("*/progress.csv") if not (p.parent / DONE_FILE).exists()] \
+            if runs.exists() else []
+        if done and started:
+            break
+        time.sleep(0.5)
+    else:
+        proc.kill()
+        pytest.fail("the sweep did not reach its second cell in time")
+    finished = done[0].parent.name
+    proc.send_signal(signal.SIGINT)  # Ctrl-C
+    out = proc.communicate(timeout=180)[0]
+    assert proc.returncode != 0, out
+    assert len(list(runs.glob(f"*/{DONE_FILE}"))) == 1
+    first_log = (folder / "logs" / f"{finished}.log").read_text()
+    resumed = run_sweep(args, tmp_path)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert len(list(runs.glob(f"*/{DONE_FILE}"))) == 2
+    assert (folder / "logs" / f"{finished}.log").read_text() == first_log  # not run again
+    for run in runs.iterdir():
+        assert len(pd.read_csv(run / "progress.csv")) == 30  # no episode lost or logged twice
+
+
+@pytest.mark.parametrize("bad, message", [
+    (["--algos", "ppo"], "rejects"),
+    (["--penetrations", "1.5"], "penetration"),
+    (["--set", "no_such_hyperparameter=1"], "no_such_hyperparameter"),
+    (["--seeds", "0", "0"], "twice"),
+    (["--cpus-per-run", "64"], "never start"),
+    (["--eval-episodes", "0"], "eval-episodes"),
+])
+def test_bad_sweep_arguments_exit_2_before_ray_starts(tmp_path, capsys, bad, message):
+    with pytest.raises(SystemExit) as exit_info:
+        sweep.main(["--name", "bad", "--sweep-dir", str(tmp_path), "--num-cpus", "2", *bad])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_resuming_a_sweep_with_other_settings_is_refused(tiny_sweep, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        sweep.main([*TINY, "--name", "tiny", "--sweep-dir", str(tiny_sweep.parent), "--set", "learning_rate=0.001"])
+    assert exit_info.value.code == 2
+    assert "other settings" in capsys.readouterr().err
