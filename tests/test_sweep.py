@@ -131,6 +131,7 @@ def test_bad_sweep_arguments_exit_2_before_ray_starts(tmp_path, capsys, bad, mes
 
 def test_resuming_a_sweep_with_other_settings_is_refused(tiny_sweep, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        sweep.main([*TINY, "--name", "tiny", "--sweep-dir", str(tiny_sweep.parent), "--set", "learning_rate=0.001"])
+        sweep.main([*TINY, "--name", "tiny", "--sweep-dir", str(tiny_sweep.parent),
+                    "--set", "learning_rate=0.001"])
     assert exit_info.value.code == 2
     assert "other settings" in capsys.readouterr().err

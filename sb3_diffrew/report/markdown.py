@@ -53,8 +53,9 @@ def render(data: Collected, cells: pd.DataFrame, improvement: pd.DataFrame, clai
     out = [f"# Report: {', '.join(str(p) for p in paths)}", "",
            f"{len(data.runs)} run folders; {data.trials['run'].nunique() if len(data.trials) else 0} "
            f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation.",
-           "", "Each cell: **ours, mean ± std over seeds x trials** (the paper's statistic); the interquartile mean "
-           f"with a 95 % stratified-bootstrap confidence interval over seeds (rliable, {reps} resamples). "
+           "", "Each cell: **ours, mean ± std over seeds x trials** (the paper's statistic); the "
+           "interquartile mean with a 95 % stratified-bootstrap confidence interval over seeds "
+           f"(rliable, {reps} resamples). "
            "Paper: its Tables 3-5; † marks a paper value outside our interval.", "",
            "## The paper's claims, judged from these runs", "",
            claims.to_markdown(index=False), ""]
