@@ -127,6 +127,10 @@ class SeatedHighway:
             summary = self._episode_summary()
             obs, infos = self.env.reset()  # the traffic goes on; vehicles keep their seats
             self._new_episode()
+            for agent in [a for a in self._seat_of if a not in obs]:  # gone in a SUMO restart
+                seat = self._seat_of.pop(agent)
+                self._occupant[seat] = None
+                freed.add(seat)
         self._cooling = freed
         self._seat_new(obs)
         out = self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)

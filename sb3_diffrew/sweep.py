@@ -258,7 +258,12 @@ def cell_trainable():
             self.phase = "done" if is_done(self.run, self.spec) else "train"
 
         def _start(self, cmd: list[str]) -> None:
+            import ray
+
             self.child = LoggedProcess(cmd, self.log_path)
+            self.child.log.write(f"# on host {socket.gethostname()}, Ray node "
+                                 f"{ray.get_runtime_context().get_node_id()}\n")
+            self.child.log.flush()
 
         def step(self) -> dict[str, Any]:
             if self.phase == "done":

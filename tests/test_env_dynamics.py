@@ -129,6 +129,9 @@ def test_standing_cav_is_removed_as_stalled(make_env):
     env.reset(seed=0)
     ids, slots, *_ = enter(env, (True, "left", 1, 50.0, 0.0))
     assert drive(env, slots[ids[0]], DEC, max_steps=30) == "stalled"
+    for _ in range(5):  # SUMO 1.28 failed the step after a TraCI removal of a subscribed vehicle
+        env.step({a: KEEP for a in env.agents})
+    assert env.stats["sumo_restarts"] == 0
 
 
 def test_long_run_accounts_for_every_vehicle_and_slot(make_env):

@@ -103,3 +103,24 @@ def test_seat_layout_gives_the_same_ppo_update_as_the_padded_layout():
     assert any(not th.allclose(b, p) for b, p in zip(before, padded))  # the update did something
     for p, s in zip(padded, seated):
         assert th.allclose(p, s, atol=1e-6)
+
+
+def test_sumo_restart_on_the_last_step_of_an_episode_frees_the_lost_vehicles_seats():
+    # Found in a sweep: the lost vehicles kept their seats over the episode boundary
+    # (at the time limit seats are kept) and the next observation raised KeyError.
+    import pytest
+
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr", n_seats=8)
+    try:
+        env.reset(seed=0)
+        for _ in range(29):
+            env.step(np.full(env.n_seats, 4))
+        assert env._seat_of  # CAVs are seated when SUMO dies
+        env.base._sumo.close()
+        with pytest.warns(RuntimeWarning, match="restarting"):
+            out = env.step(np.full(env.n_seats, 4))
+        assert set(env._seat_of) <= set(env.base.agents)
+        assert out.truncated.all()
+        env.step(np.full(env.n_seats, 4))  # the new simulation goes on
+    finally:
+        env.close()

@@ -253,7 +253,7 @@ class HighwayEnv(ParallelEnv):
 
     def _recover(self, err: BaseException) -> None:
         if not self._restart_warned:
-            warnings.warn(f"SUMO failed mid-run ({err!r}); restarting it and carrying on",
+            warnings.warn(f"SUMO failed mid-run ({type(err).__name__}: {err}); restarting it and carrying on",
                           RuntimeWarning, stacklevel=3)
             self._restart_warned = True
         self.stats["sumo_restarts"] += 1
@@ -375,6 +375,9 @@ class HighwayEnv(ParallelEnv):
                 self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]
                 self._standing[k] = self._standing[k] + cfg.step_length if res[VAR_SPEED] < 0.1 else 0.0
                 if self._standing[k] > cfg.stall_time:
+                    # SUMO 1.28 keeps the subscription of a vehicle removed by TraCI and fails
+                    # the next simulationStep with "Vehicle ... is not known": drop it first.
+                    veh.unsubscribe(vid)
                     veh.remove(vid)
                     self._vinfo.pop(vid, None)
                     self.stats["stalled"] += 1
