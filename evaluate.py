@@ -5,6 +5,7 @@
     python evaluate.py runs/a/checkpoints/ep_0000100.safetensors --gif a.gif
     python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
     python evaluate.py --policy keep --policy sumo --penetration 0.25  # reference policies only
+    python evaluate.py runs/a --profile authors                   # in the authors' scenario
 
 Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of
 continuing traffic. The paper uses 3 trials of 1000 episodes; the default here is 3 x 20.
@@ -21,7 +22,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from envs.highway.config import HighwayConfig
+from envs.highway.profiles import PROFILE_NAMES, profile_env
 from sb3_diffrew.evaluation import (
     REFERENCE_POLICIES,
     CheckpointError,
@@ -80,6 +81,9 @@ def parse_args(argv: list[str] | None):
     p.add_argument("--trials", type=int, default=3, help="independent trials (seeds)")
     p.add_argument("--episodes", type=int, default=20, help="episodes per trial (paper: 1000)")
     p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default=None,
+                   help="evaluate in this profile's scenario (paper, authors) at the run's penetration, "
+                        "e.g. a run trained under one profile in the other's (default: the run's own)")
     p.add_argument("--penetration", type=float, default=None, help="evaluate at another CAV share")
     p.add_argument("--flow-per-lane", type=float, default=None, help="evaluate at another density")
     p.add_argument("--gif", type=Path, default=None, help="record a 30 s top-down GIF of trial 1")
@@ -126,21 +130,27 @@ def main(argv: list[str] | None = None) -> int:
         env_configs = []
         for target in args.runs:
             rows.append(evaluate_run(target, args.trials, args.episodes, args.seed, overrides,
-                                     args.gif, args.gui, show, deterministic=not args.stochastic))
-            env_configs.append(load_config(find_run_dir(target)).env_config.replace(**overrides))
+                                     args.gif, args.gui, show, deterministic=not args.stochastic,
+                                     profile=args.profile))
+            cfg = load_config(find_run_dir(target))
+            env_cfg = cfg.env_config if args.profile is None else \
+                profile_env(args.profile, penetration=cfg.env_config.penetration)
+            env_configs.append((rows[-1]["profile"], env_cfg.replace(**overrides)))
         wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
         if not env_configs:
-            env_configs = [HighwayConfig().replace(**overrides)]
-        for env_cfg in {json.dumps(c.to_dict(), sort_keys=True): c for c in env_configs}.values():
+            env_configs = [(args.profile or "paper", profile_env(args.profile or "paper", **overrides))]
+        unique = {json.dumps(c.to_dict(), sort_keys=True): (name, c) for name, c in env_configs}
+        for name, env_cfg in unique.values():
             for policy in wanted:
                 references.append(evaluate_reference(policy, env_cfg.replace(render_mode=None),
-                                                     args.trials, args.episodes, args.seed, show))
+                                                     args.trials, args.episodes, args.seed, show,
+                                                     profile=name))
     except (CheckpointError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for row in rows:  # each run's tables carry the reference rows of its own setting
-        same = [r for r in references if (r["penetration"], r["flow_per_lane"]) ==
-                (row["penetration"], row["flow_per_lane"])]
+        same = [r for r in references if (r["penetration"], r["flow_per_lane"], r["profile"]) ==
+                (row["penetration"], row["flow_per_lane"], row["profile"])]
         write_tables(Path(row["tables"]), [row, *same])
     mode = "stochastic" if args.stochastic else "greedy"
     print_table(rows + references, f"{mode.capitalize()} evaluation: {args.trials} trials x "

@@ -25,6 +25,7 @@ from rich.console import Console
 from rich.table import Table
 
 import train
+from sb3_diffrew.profiles import PROFILE_NAMES
 from sb3_diffrew.sweep import SweepError, SweepSpec, cell_status, check_fits, record_spec, sweep_dir
 
 PAPER_GRID = {"algos": ["qmix", "madqn", "mappo"], "rewards": ["gr", "cr", "dr"],
@@ -40,7 +41,8 @@ def parse_args(argv: list[str] | None):
                    help="CAV penetration axis")
     p.add_argument("--seeds", nargs="+", type=int, default=PAPER_GRID["seeds"], help="seeds axis")
     p.add_argument("--episodes", type=int, default=50000, help="training budget of every run (paper: 50000)")
-    p.add_argument("--profile", default="paper", help="settings profile of every run (see train.py)")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="paper",
+                   help="settings profile of every run: paper or authors (see train.py)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="train.py --set passed to every run; repeatable")
     p.add_argument("--eval-trials", type=int, default=3, help="evaluation trials per run (paper: 3)")
@@ -88,7 +90,7 @@ def check_args(args: argparse.Namespace) -> SweepSpec:
     for cell in spec.cells():
         argv = ["--algo", cell.algo, "--reward", cell.reward, "--penetration", str(cell.penetration),
                 "--seed", str(cell.seed), "--episodes", str(spec.episodes), "--n-envs", str(spec.n_envs),
-                *(["--profile", spec.profile] if spec.profile != "paper" else []),
+                "--profile", spec.profile,
                 *[a for item in spec.sets for a in ("--set", item)]]
         try:
             train.build_config(train.parse_args(argv)[0])

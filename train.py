@@ -4,6 +4,7 @@
     python train.py --algo madqn --reward cr --penetration 0.75 --episodes 2000
     python train.py --set learning_rate=1e-4 --set env.flow_per_lane=400 --set reward.dr_sigma=40
     python train.py --resume runs/mappo_dr_p0.5_s0_20261213-080000
+    python train.py --profile authors --algo qmix     # the setting of the authors' code
 
 Budgets and frequencies are in episodes (18 s = 180 decisions of one env copy).
 """
@@ -20,6 +21,7 @@ import yaml
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import ALGO_NAMES, check_hyperparams, default_hyperparams
+from sb3_diffrew.profiles import PROFILE_NAMES, RUN_PROFILES, profile_settings
 from sb3_diffrew.rewards import REWARDS, RewardConfig
 from sb3_diffrew.run import (
     RunConfig,
@@ -41,8 +43,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     run = RunConfig()  # the run settings' defaults live in one place
     p.add_argument("--algo", choices=ALGO_NAMES, default="mappo", help="learning algorithm")
     p.add_argument("--reward", choices=sorted(REWARDS), default="dr", help="reward function")
-    p.add_argument("--penetration", type=float, default=0.5, help="CAV share of inserted vehicles, in [0, 1]")
-    p.add_argument("--flow-per-lane", type=float, default=250.0, help="inflow in veh/h/lane")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="paper",
+                   help="settings profile: paper (the paper's text; the authors' code where it is "
+                        "silent) or authors (what their released code ran); flags and --set override it")
+    p.add_argument("--penetration", type=float, default=None,
+                   help="CAV share of inserted vehicles, in [0, 1] (default: the profile's, 0.5)")
+    p.add_argument("--flow-per-lane", type=float, default=None,
+                   help="inflow in veh/h/lane (default: the profile's: paper 250, authors 340)")
     p.add_argument("--episodes", type=int, default=None,
                    help=f"training budget in episodes (default {DEFAULT_EPISODES}; with --resume: "
                         "a new, longer budget)")
@@ -53,8 +60,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--num-threads", type=int, default=1,
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
                         "more fight the env workers)")
-    p.add_argument("--n-seats", type=int, default=run.n_seats,
-                   help="learner seats per env copy (rows the learner computes on; see README)")
+    p.add_argument("--n-seats", type=int, default=None,
+                   help=f"learner seats per env copy (rows the learner computes on; see README; "
+                        f"default: the profile's: paper {run.n_seats}, authors 16)")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")
@@ -96,13 +104,16 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 def build_config(args: argparse.Namespace) -> RunConfig:
     """The resolved run configuration; raises ValueError on any bad value."""
     overrides = parse_overrides(args.set)
-    env = {"penetration": args.penetration, "flow_per_lane": args.flow_per_lane, **overrides["env"]}
-    # Resolved: every field with its value, defaults included, so config.yaml says it all.
-    env_config = HighwayConfig.from_dict(env)
+    env_profile, reward_profile, hp_profile = profile_settings(args.profile, args.algo)
+    flags = {k: v for k, v in (("penetration", args.penetration), ("flow_per_lane", args.flow_per_lane))
+             if v is not None}
+    # defaults < profile < flags and --set. Resolved: every field with its value, defaults
+    # included, so config.yaml says it all.
+    env_config = HighwayConfig.from_dict({**env_profile, **flags, **overrides["env"]})
     env = env_config.to_dict()
-    reward_config = RewardConfig.from_dict(overrides["reward_config"]).to_dict()
-    check_hyperparams(args.algo, overrides["hyperparams"])
-    hyperparams = {**default_hyperparams(args.algo), **overrides["hyperparams"]}
+    reward_config = RewardConfig.from_dict({**reward_profile, **overrides["reward_config"]}).to_dict()
+    check_hyperparams(args.algo, {**hp_profile, **overrides["hyperparams"]})
+    hyperparams = {**default_hyperparams(args.algo), **hp_profile, **overrides["hyperparams"]}
     episodes = DEFAULT_EPISODES if args.episodes is None else args.episodes
     for name, value in (("episodes", episodes), ("n_envs", args.n_envs)):
         if value < 1:
@@ -111,9 +122,12 @@ def build_config(args: argparse.Namespace) -> RunConfig:
         raise ValueError("--checkpoint-every and --eval-every must be >= 0 (0: off)")
     if args.eval_every > 0 and args.eval_episodes < 1:
         raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
-    check_n_seats(args.n_seats, env_config)
-    return RunConfig(algo=args.algo, reward=args.reward, seed=args.seed, episodes=episodes,
-                     n_envs=args.n_envs, n_seats=args.n_seats, device=args.device,
+    n_seats = args.n_seats if args.n_seats is not None else \
+        RUN_PROFILES[args.profile].get("n_seats", RunConfig().n_seats)
+    check_n_seats(n_seats, env_config)
+    return RunConfig(algo=args.algo, reward=args.reward, profile=args.profile, seed=args.seed,
+                     episodes=episodes,
+                     n_envs=args.n_envs, n_seats=n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes, env=env,
                      reward_config=reward_config, hyperparams=hyperparams)

@@ -8,19 +8,30 @@ Usage::
     from envs import highway_v0
     env = highway_v0.parallel_env(penetration=0.5)      # PettingZoo ParallelEnv
     aec = highway_v0.env(penetration=0.5)               # AEC version
+    env = highway_v0.parallel_env(profile="authors")    # the scenario the authors' code ran
 
 Scenario
     One direction of an 8-lane road: ``n_lanes`` = 4 lanes (SUMO index 0 = rightmost), 250 m,
     25 m/s limit. At the end three exits: left (fed by the leftmost lane), straight (the middle
     lanes), right (the rightmost lane). Poisson inflow ``flow_per_lane`` veh/h/lane, random
-    departure lane, objective left/straight/right with probability 1/3 each, a share
-    ``penetration`` of CAVs. Human drivers (HDVs) use SUMO's Krauss and LC2013 models and
-    head for their exit lanes. CAVs are driven only by their actions: speedMode 32 (no SUMO
-    speed check, so Eq. 5 is applied exactly) and laneChangeMode 0 (no lane change of SUMO's
-    own; commanded changes are executed regardless of others). ``sumo_safety=True`` sets
-    speedMode 31 and laneChangeMode 512 (SUMO keeps safe speeds and gaps) instead.
+    departure lane at 5 m/s (``depart_speed``; paper silent, from the authors' code),
+    objective left/straight/right with probability 1/3 each, a share ``penetration`` of CAVs.
+    Human drivers (HDVs) use SUMO's Krauss and LC2013 models and head for their exit lanes.
+    CAVs are driven only by their actions: speedMode 32 (no SUMO speed check, so Eq. 5 is
+    applied exactly) and laneChangeMode 0 (no lane change of SUMO's own; commanded changes
+    are executed regardless of others). ``sumo_safety=True`` sets speedMode 31 and
+    laneChangeMode 512 (SUMO keeps safe speeds and gaps) instead.
     Collisions are real: SUMO removes both vehicles (``--collision.action remove``,
     ``--collision.mingap-factor 0``, no teleports) and they are reported.
+
+Profiles
+    ``profile="paper"`` (default) is the above. ``profile="authors"`` is the scenario of the
+    authors' released code: 23 m/s lanes, periodic inflow at 340 veh/h/lane, objectives
+    24/51/24 %, IDM for every vehicle, every lane feeding every exit, HDVs with strategic lane
+    changes only, CAVs with speedMode 25 / laneChangeMode 1, collisions teleported, a start
+    once 2 CAVs are on the road, SUMO restarted every 2000 episodes, slow vehicles removed when
+    more than 15 CAVs are on the road, 25 slots. Each is a HighwayConfig field
+    (``envs/highway/profiles.py``); keywords override the profile.
 
 Agents
     ``possible_agents`` = ``cav_0`` ... ``cav_{K-1}`` (K = ``n_slots``, default 16), fixed
@@ -62,7 +73,8 @@ Action space
     becomes "hold" (Eq. 7). ``infos[slot]["action_mask"]`` (9 int8 0/1, PettingZoo's
     convention) masks lane changes off the road and, with ``mask_unsafe_lane_changes``,
     into a lane with a vehicle within
-    ``lane_change_min_gap`` (6 m) bumper to bumper; the gap mask is advice, not enforced.
+    ``lane_change_min_gap`` (1 m, the authors' 6 m front to front) bumper to bumper; the gap
+    mask is advice, not enforced.
 
 Rewards
     The env returns 0 for every agent; reward wrappers (``sb3_diffrew.rewards``: GR, CR, DR)
@@ -101,13 +113,16 @@ from pettingzoo.utils import parallel_to_aec, wrappers
 
 from .highway.config import HighwayConfig
 from .highway.highway import HighwayEnv
+from .highway.profiles import profile_env
 
 __all__ = ["HighwayConfig", "HighwayEnv", "env", "parallel_env", "raw_env"]
 
 
-def parallel_env(**kwargs: Any) -> HighwayEnv:
-    """The highway scenario as a PettingZoo ParallelEnv; keywords are HighwayConfig fields."""
-    return HighwayEnv(**kwargs)
+def parallel_env(profile: str = "paper", **kwargs: Any) -> HighwayEnv:
+    """The highway scenario as a PettingZoo ParallelEnv; ``profile`` picks the scenario
+    (``paper`` or ``authors``, see ``envs.highway.profiles``), keywords are HighwayConfig
+    fields on top of it."""
+    return HighwayEnv(profile_env(profile, **kwargs))
 
 
 def raw_env(**kwargs: Any):

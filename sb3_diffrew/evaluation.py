@@ -13,6 +13,7 @@ from tqdm import tqdm
 
 from envs.highway.config import HighwayConfig
 from envs.highway.highway import KEEP_HOLD
+from envs.highway.profiles import profile_env
 
 from .algos import default_hyperparams, load_model_file, make_algo_env
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
@@ -126,11 +127,14 @@ def table_row(label: dict[str, Any], env_cfg: HighwayConfig, trials: int, episod
 def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 1000,
                  env_overrides: dict[str, Any] | None = None, gif: Path | None = None,
                  gui: bool = False, show_progress: bool = True,
-                 deterministic: bool = True) -> dict[str, Any]:
-    """Evaluate one run; returns its table row (means and stds over trials)."""
+                 deterministic: bool = True, profile: str | None = None) -> dict[str, Any]:
+    """Evaluate one run; returns its table row (means and stds over trials). ``profile``:
+    evaluate in that profile's scenario (at the run's penetration) instead of the run's own."""
     run_dir, path = resolve_checkpoint(target)
     cfg = load_config(run_dir)
-    env_cfg = cfg.env_config.replace(**(env_overrides or {}))
+    env_cfg = cfg.env_config if profile is None else \
+        profile_env(profile, penetration=cfg.env_config.penetration)
+    env_cfg = env_cfg.replace(**(env_overrides or {}))
     if gui:
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
     elif gif is not None:
@@ -148,7 +152,8 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)
     row = table_row({"run": run_dir.name, "checkpoint": str(path), "algo": cfg.algo,
-                     "reward": cfg.reward}, env_cfg, trials, episodes, results,
+                     "reward": cfg.reward, "trained_profile": cfg.profile,
+                     "profile": profile or cfg.profile}, env_cfg, trials, episodes, results,
                     "greedy" if deterministic else "stochastic")
     row["tables"] = str(run_dir / "eval")
     write_tables(run_dir / "eval", [row])  # the tables first: a failing GIF never loses them
@@ -181,7 +186,8 @@ REFERENCE_POLICIES = ("keep", "random", "sumo")
 
 
 def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, episodes: int = 20,
-                       seed: int = 1000, show_progress: bool = True) -> dict[str, Any]:
+                       seed: int = 1000, show_progress: bool = True,
+                       profile: str = "paper") -> dict[str, Any]:
     """A reference policy through the same protocol and table (no run folder): ``keep``,
     ``random``, or ``sumo`` (SUMO's Krauss and LC2013 drive the CAVs, as the HDVs). Every
     CAV gets a seat (``n_seats = n_slots``), so the policy drives all of them."""
@@ -194,7 +200,8 @@ def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, epi
     results = run_trials(agent, venv, trials, episodes, seed, desc=f"reference {policy}",
                          show_progress=show_progress)
     return table_row({"run": f"reference:{policy}", "checkpoint": "", "algo": policy,
-                      "reward": "-"}, env_cfg, trials, episodes, results, "reference")
+                      "reward": "-", "trained_profile": "-", "profile": profile}, env_cfg, trials,
+                     episodes, results, "reference")
 
 
 def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
@@ -202,7 +209,8 @@ def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     out = []
     for r in rows:
         line = {"Algo": r["algo"], "Pene. Rate": f"{100 * r['penetration']:.0f}%",
-                "Rew. Fn.": r["reward"].upper(), "Actions": r.get("mode", "greedy")}
+                "Rew. Fn.": r["reward"].upper(), "Profile": r.get("profile", "paper"),
+                "Actions": r.get("mode", "greedy")}
         for name in METRIC_NAMES:
             line[METRIC_LABELS[name]] = f"{r[f'{name}_mean']:.2f}±{r[f'{name}_std']:.2f}"
         out.append(line)

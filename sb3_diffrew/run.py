@@ -32,6 +32,7 @@ CHECKPOINT_DIR = "checkpoints"
 class RunConfig:
     algo: str = "mappo"
     reward: str = "dr"
+    profile: str = "paper"
     seed: int = 0
     episodes: int = 1000
     n_envs: int = 4
@@ -66,7 +67,28 @@ class RunConfig:
 
 def default_run_name(cfg: RunConfig) -> str:
     pen = cfg.env.get("penetration", HighwayConfig().penetration)
-    return f"{cfg.algo}_{cfg.reward}_p{pen:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+    profile = "" if cfg.profile == "paper" else f"_{cfg.profile}"
+    return f"{cfg.algo}_{cfg.reward}{profile}_p{pen:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+# Fields added with the profiles whose default changed what older run folders did: a
+# config.yaml without them meant these values.
+LEGACY_ENV = {"depart_speed": None}
+
+
+def upgrade_legacy(values: dict[str, Any]) -> dict[str, Any]:
+    """A config.yaml written before the profiles, read as what it ran."""
+    env = values.get("env")
+    if isinstance(env, dict):
+        for key, old in LEGACY_ENV.items():
+            env.setdefault(key, old)
+    reward = values.get("reward_config")
+    if isinstance(reward, dict) and "dr_high_speed" in reward:  # a share of v_max, before
+        share = reward.pop("dr_high_speed")
+        limit = (env or {}).get("speed_limit", HighwayConfig().speed_limit)
+        reward.setdefault("dr_keep_speed", share * limit)
+        reward.setdefault("dr_keep_speed_on", "prev")
+    return values
 
 
 def save_config(run_dir: Path, cfg: RunConfig) -> None:
@@ -84,7 +106,7 @@ def load_config(run_dir: Path) -> RunConfig:
     if not isinstance(values, dict):
         raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
     try:
-        return RunConfig.from_dict(values)
+        return RunConfig.from_dict(upgrade_legacy(values))
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: {err}") from None
 

@@ -169,8 +169,7 @@ def train_command(spec: SweepSpec, cell: Cell, run: Path) -> list[str]:
     sets = [arg for item in spec.sets for arg in ("--set", item)]
     return [*base, "--algo", cell.algo, "--reward", cell.reward, "--penetration", f"{cell.penetration:g}",
             "--seed", str(cell.seed), "--episodes", str(spec.episodes), "--n-envs", str(spec.n_envs),
-            *(["--profile", spec.profile] if spec.profile != "paper" else []),
-            "--run-dir", str(run.parent), "--run-name", run.name, *sets]
+            "--profile", spec.profile, "--run-dir", str(run.parent), "--run-name", run.name, *sets]
 
 
 def evaluate_command(spec: SweepSpec, run: Path) -> list[str]:

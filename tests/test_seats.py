@@ -22,7 +22,8 @@ def drive(env: SeatedHighway, steps: int):
 
 
 def test_a_seat_changes_vehicle_only_through_an_empty_decision():
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100), "dr", n_seats=8)
+    # Entering at full speed, "keep" vehicles leave within the run, so seats get reused.
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, depart_speed=None), "dr", n_seats=8)
     reused = 0
     try:
         for out, before, after in drive(env, 400):

@@ -10,6 +10,10 @@ from .validation import check_fields
 
 BACKENDS = ("auto", "libsumo", "traci")
 CAV_CONTROLS = ("policy", "sumo")
+INFLOWS = ("poisson", "periodic")
+CAR_FOLLOWING = ("krauss", "idm")
+EXIT_LAYOUTS = ("by_lane", "all_lanes")
+COLLISION_ACTIONS = ("remove", "teleport", "warn")
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit signed integer
 RENDER_MODES = (None, "human", "rgb_array")
 OBJECTIVES = ("left", "straight", "right")
@@ -34,7 +38,19 @@ class HighwayConfig:
     speed_limit: float = 25.0
     """Speed limit and v_max in m/s (Table 1: 25)."""
     flow_per_lane: float = 250.0
-    """Poisson inflow in vehicles per hour per lane (Table 1: 250)."""
+    """Inflow in vehicles per hour per lane (Table 1: 250; the authors' code ran ~340)."""
+    inflow: str = "poisson"
+    """``poisson`` (the paper: exponential headways) or ``periodic`` (the authors' code: each
+    vehicle type and objective departs at equal intervals)."""
+    objective_probs: tuple[float, float, float] = (1 / 3, 1 / 3, 1 / 3)
+    """Shares of the left, straight and right objectives (the paper: a third each; the
+    authors' code: 0.243, 0.515, 0.243)."""
+    depart_speed: float | None = 5.0
+    """Speed (m/s) vehicles enter with. Paper silent; from the authors' code: 5. None: SUMO's
+    ``max``, the fastest safe speed (this project's default before the profiles)."""
+    road_speed: float | None = None
+    """Speed of the road's lanes in SUMO (m/s); None: ``speed_limit``. The authors' network
+    has 23 while their speed_limit 25 only normalises speeds."""
     penetration: float = 0.5
     """Share of inserted vehicles that are CAVs, in [0, 1] (paper: 0.25, 0.5, 0.75, 1.0)."""
     step_length: float = 0.1
@@ -53,8 +69,9 @@ class HighwayConfig:
     """Distance reported when there is no vehicle ahead in a lane (Table 1: 1000)."""
     acc_step: float = 2.0
     """|a^acc| = |a^dec| in m/s^2 of Eq. 5 (authors' code: 2)."""
-    lane_change_min_gap: float = 6.0
-    """Mask a lane change if a vehicle in the target lane is this close (m; authors: 6)."""
+    lane_change_min_gap: float = 1.0
+    """Mask a lane change if a vehicle in the target lane is closer than this, bumper to
+    bumper (m). Paper silent; from the authors' code: 6 m front to front, 1 m bumper gap."""
     mask_unsafe_lane_changes: bool = True
     """Apply the gap mask above (lane changes off the road are always masked)."""
     cav_control: str = "policy"
@@ -63,8 +80,41 @@ class HighwayConfig:
     (``evaluate.py --policy sumo``); beyond the paper."""
     sumo_safety: bool = False
     """Turn SUMO's own speed and lane-change safety checks back on for CAVs."""
+    cav_speed_mode: int | None = None
+    """SUMO speedMode of the CAVs; None: 32 (no checks), or 31 with ``sumo_safety``. The
+    authors' code: 25 (SUMO's safe speed kept)."""
+    cav_lc_mode: int | None = None
+    """SUMO laneChangeMode of the CAVs; None: 0, or 512 with ``sumo_safety``. Authors: 1."""
+    hdv_lc_mode: int | None = None
+    """SUMO laneChangeMode of the HDVs; None: SUMO's default (1621). Authors: 1 (strategic
+    changes only, which with ``exits="all_lanes"`` means none)."""
+    car_following: str = "krauss"
+    """``krauss``: SUMO's default model for every vehicle. ``idm``: IDM with Flow's defaults
+    (accel 2.6, decel 4.5, tau 1, minGap 2.5, maxSpeed 30, speedDev 0.1), the authors' code."""
+    exits: str = "by_lane"
+    """``by_lane`` (the paper): each exit is reached only from its target lanes. ``all_lanes``
+    (the authors' network): every lane feeds every exit; success is still judged by lane."""
+    collision_action: str = "remove"
+    """SUMO's ``--collision.action``: ``remove`` (ours), ``teleport`` (SUMO's default, the
+    authors' code) or ``warn``. A colliding CAV's slot ends as ``collision`` in every case;
+    under teleport and warn SUMO then drives the vehicle on (the authors kept it an agent)."""
     stall_time: float = 30.0
     """A CAV standing still (< 0.1 m/s) this many seconds is removed as ``stalled``."""
+    jam_removal_cavs: int = 0
+    """0: off. Otherwise, when more than this many CAVs hold slots, every vehicle slower than
+    ``jam_removal_speed`` is removed (the authors' code: 15); a CAV so removed ends as
+    ``stalled``."""
+    jam_removal_speed: float = 1.0
+    """Speed (m/s) under which ``jam_removal_cavs`` removes vehicles."""
+    warmup_min_cavs: int = 0
+    """After ``warmup_steps``, keep simulating until this many CAVs are on the road (at most
+    3000 more steps). The authors' code: 2, with ``warmup_steps=0``."""
+    restart_every: int = 0
+    """0: off. Otherwise restart SUMO (new seed, empty road, then the warm-up) every this many
+    episodes, as the authors' code did every 2000."""
+    full_penetration_half_agents: bool = False
+    """A reproduction of what looks like a bug in the authors' code, off in every profile: at
+    penetration 1.0 every second CAV is driven by SUMO instead of the policy."""
     cav_length: float = 5.0
     """Vehicle length of CAVs and HDVs in metres."""
     backend: str = "auto"
@@ -104,6 +154,28 @@ class HighwayConfig:
         for name in ("obs_range", "d_max", "acc_step", "stall_time", "cav_length"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
+        if len(self.objective_probs) != 3 or min(self.objective_probs) < 0 or \
+                abs(sum(self.objective_probs) - 1.0) > 1e-6:
+            raise ValueError(f"objective_probs={self.objective_probs!r} must be 3 shares >= 0 "
+                             "(left, straight, right) summing to 1")
+        for name in ("depart_speed", "road_speed"):
+            value = getattr(self, name)
+            if value is not None and (value < 0 or (name == "road_speed" and value == 0)):
+                raise ValueError(f"{name}={value!r} must be {'> 0' if name == 'road_speed' else '>= 0'} "
+                                 "m/s or None")
+        for name in ("cav_speed_mode", "cav_lc_mode", "hdv_lc_mode"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value <= 4095:
+                raise ValueError(f"{name}={value!r} is not a SUMO mode bit set: allowed is 0..4095 or None")
+        for name in ("jam_removal_cavs", "warmup_min_cavs", "restart_every"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0 (0: off)")
+        if self.jam_removal_speed <= 0:
+            raise ValueError(f"jam_removal_speed={self.jam_removal_speed!r} must be > 0")
+        for name, allowed in (("inflow", INFLOWS), ("car_following", CAR_FOLLOWING),
+                              ("exits", EXIT_LAYOUTS), ("collision_action", COLLISION_ACTIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r} is unknown: allowed are {allowed}")
         if self.lane_change_min_gap < 0:
             raise ValueError(f"lane_change_min_gap={self.lane_change_min_gap!r} must be >= 0")
         if self.cav_control not in CAV_CONTROLS:

@@ -31,6 +31,7 @@ SAFE_MODES = (31, 512)
 SUMO_DEFAULT_MODES = (31, 1621)
 ROUTE_ZONE_S = 1.5  # seconds at the speed limit before the road's end where routes follow lanes
 ONLY_KEEP_HOLD = np.eye(9, dtype=bool)[KEEP_HOLD]
+MAX_EXTRA_WARMUP = 3000  # steps (5 min) waiting for warmup_min_cavs before giving up on them
 
 
 def _sumo_errors() -> tuple[type[BaseException], ...]:
@@ -90,6 +91,14 @@ class HighwayEnv(ParallelEnv):
             if seed is None:
                 seed = int(np.random.default_rng().integers(2**31 - 1))
             self._start(int(seed))
+            self._episodes_since_start = 0
+        elif self.config.restart_every and self._episodes_since_start >= self.config.restart_every:
+            # The authors' periodic restart: a new simulation, a new seed, an empty road.
+            restarts = self.stats["periodic_restarts"] + 1
+            self._start((self._seed + 1) % (MAX_SEED + 1), keep_stats=True)
+            self.stats["periodic_restarts"] = restarts
+            self._episodes_since_start = 0
+        self._episodes_since_start += 1
         self.episode_step = 0
         live = self._live_slots()
         self._used = set(live)
@@ -243,10 +252,16 @@ class HighwayEnv(ParallelEnv):
             self.stats = {}
         for name in ("inserted", "cav_inserted", "cav_uncontrolled", "arrived", "collided",
                      "stalled", "cav_released", "sumo_restarts", "lost_in_restart",
+                     "periodic_restarts", "jam_removed",
                      *(f"cav_{e}" for e in EXITS)):
             self.stats.setdefault(name, 0)
         self._road = self._read_road({})
         for _ in range(cfg.warmup_steps):
+            self._sumo.simulationStep()
+            self._register_departures(claim=False)
+        for _ in range(MAX_EXTRA_WARMUP if cfg.warmup_min_cavs else 0):  # the authors' start
+            if sum(is_cav for is_cav, _ in self._vinfo.values()) >= cfg.warmup_min_cavs:
+                break
             self._sumo.simulationStep()
             self._register_departures(claim=False)
         self._collect(claim_all=True)
@@ -296,16 +311,24 @@ class HighwayEnv(ParallelEnv):
 
     def _register_departures(self, claim: bool) -> None:
         veh = self._sumo.vehicle
+        cfg = self.config
+        half = cfg.full_penetration_half_agents and cfg.penetration == 1.0
         for vid in self._sumo.simulation.getDepartedIDList():
             veh.subscribe(vid, SUBSCRIBED)
             vtype, objective = vid.split(".")[0].split("_")
             is_cav = vtype == "cav"
-            self._vinfo[vid] = (is_cav, OBJECTIVES.index(objective))
             self.stats["inserted"] += 1
-            if is_cav:
+            if is_cav and half and self.stats["cav_inserted"] % 2 == 1:
+                is_cav = False  # the authors' p = 1.0: this flow's "CAVs" are not agents
                 self.stats["cav_inserted"] += 1
-                if claim:
-                    self._claim(vid)
+                veh.setColor(vid, (200, 200, 200, 255))
+            elif is_cav:
+                self.stats["cav_inserted"] += 1
+            self._vinfo[vid] = (is_cav, OBJECTIVES.index(objective))
+            if is_cav and claim:
+                self._claim(vid)
+            elif not is_cav and cfg.hdv_lc_mode is not None:
+                veh.setLaneChangeMode(vid, cfg.hdv_lc_mode)
 
     def _claim(self, vid: str) -> None:
         free = [k for k in range(self.config.n_slots)
@@ -322,6 +345,8 @@ class HighwayEnv(ParallelEnv):
         if self._sumo_drives:  # SUMO's own modes and the objective's route, as an HDV
             return
         speed_mode, lc_mode = SAFE_MODES if self.config.sumo_safety else UNSAFE_MODES
+        speed_mode = speed_mode if self.config.cav_speed_mode is None else self.config.cav_speed_mode
+        lc_mode = lc_mode if self.config.cav_lc_mode is None else self.config.cav_lc_mode
         self._sumo.vehicle.setSpeedMode(vid, speed_mode)
         self._sumo.vehicle.setLaneChangeMode(vid, lc_mode)
         self._route_lane[k] = -1  # its SUMO route is its objective's: set it by lane near the end
@@ -357,12 +382,12 @@ class HighwayEnv(ParallelEnv):
             res = results.get(vid)
             if vid in colliding:
                 exits[k] = "collision"
+                if cfg.collision_action != "remove" and res is not None:
+                    self._hand_back(vid)  # SUMO drives it on (it was teleported or kept)
             elif res is None or res[VAR_ROAD_ID] != ROAD:
                 exits[k] = "success" if self._in_target[self._goal[k], self._lane[k]] else "wrong_lane"
                 if res is not None:  # hand the vehicle back to SUMO for its exit edge
-                    veh.setSpeedMode(vid, SUMO_DEFAULT_MODES[0])
-                    veh.setLaneChangeMode(vid, SUMO_DEFAULT_MODES[1])
-                    veh.setSpeed(vid, -1)
+                    self._hand_back(vid)
                     self.stats["cav_released"] += 1
             else:
                 lane, x = res[VAR_LANE_INDEX], res[VAR_LANEPOSITION]
@@ -382,10 +407,36 @@ class HighwayEnv(ParallelEnv):
                     self._vinfo.pop(vid, None)
                     self.stats["stalled"] += 1
                     exits[k] = "stalled"
+        if cfg.jam_removal_cavs and len(self._live) - len(exits) > cfg.jam_removal_cavs:
+            self._remove_jam(results, exits)
         for k, outcome in exits.items():
             self.stats[f"cav_{outcome}"] += 1
             self._release(k)
         return exits, len(colliding)
+
+    def _hand_back(self, vid: str) -> None:
+        veh = self._sumo.vehicle
+        veh.setSpeedMode(vid, SUMO_DEFAULT_MODES[0])
+        veh.setLaneChangeMode(vid, SUMO_DEFAULT_MODES[1])
+        veh.setSpeed(vid, -1)
+
+    def _remove_jam(self, results: dict, exits: dict[int, str]) -> None:
+        """The authors' jam clearing: every vehicle on the road slower than
+        ``jam_removal_speed`` is removed; a CAV in a slot ends as ``stalled``."""
+        veh = self._sumo.vehicle
+        for vid, res in results.items():
+            if res[VAR_ROAD_ID] != ROAD or res[VAR_SPEED] >= self.config.jam_removal_speed:
+                continue
+            k = self._vid_slot.get(vid)
+            if k is not None and k in exits:
+                continue
+            veh.unsubscribe(vid)  # see the stall removal above
+            veh.remove(vid)
+            self._vinfo.pop(vid, None)
+            self.stats["jam_removed"] += 1
+            if k is not None:
+                exits[k] = "stalled"
+                self.stats["stalled"] += 1
 
     def _read_road(self, results: dict) -> dict[str, list]:
         """Vehicles on the controlled road, as parallel lists (ids, x, lane, v, cav, goal)."""

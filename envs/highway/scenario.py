@@ -49,6 +49,10 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+# IDM with Flow's SumoCarFollowingParams defaults, as the authors' vehicles drove.
+IDM_FLOW = 'carFollowModel="IDM" accel="2.6" decel="4.5" tau="1" minGap="2.5" maxSpeed="30" speedDev="0.1"'
+
+
 def _network_sources(cfg: HighwayConfig) -> dict[str, str]:
     length, n = cfg.road_length, cfg.n_lanes
     nodes = f"""<nodes>
@@ -60,19 +64,25 @@ def _network_sources(cfg: HighwayConfig) -> dict[str, str]:
 </nodes>
 """
     middle = cfg.target_lanes["straight"]
+    speed = cfg.road_speed or cfg.speed_limit
     edges = f"""<edges>
-  <edge id="{ROAD}" from="start" to="end" numLanes="{n}" speed="{cfg.speed_limit}"/>
-  <edge id="exit_left" from="end" to="to_left" numLanes="1" speed="{cfg.speed_limit}"/>
-  <edge id="exit_straight" from="end" to="to_straight" numLanes="{len(middle)}" speed="{cfg.speed_limit}"/>
-  <edge id="exit_right" from="end" to="to_right" numLanes="1" speed="{cfg.speed_limit}"/>
+  <edge id="{ROAD}" from="start" to="end" numLanes="{n}" speed="{speed}"/>
+  <edge id="exit_left" from="end" to="to_left" numLanes="1" speed="{speed}"/>
+  <edge id="exit_straight" from="end" to="to_straight" numLanes="{len(middle)}" speed="{speed}"/>
+  <edge id="exit_right" from="end" to="to_right" numLanes="1" speed="{speed}"/>
 </edges>
 """
-    conns = [f'  <connection from="{ROAD}" to="exit_right" fromLane="0" toLane="0"/>']
-    conns += [
-        f'  <connection from="{ROAD}" to="exit_straight" fromLane="{lane}" toLane="{i}"/>'
-        for i, lane in enumerate(middle)
-    ]
-    conns.append(f'  <connection from="{ROAD}" to="exit_left" fromLane="{n - 1}" toLane="0"/>')
+    if cfg.exits == "all_lanes":  # the authors' network: every lane reaches every exit
+        exit_lanes = {"exit_right": 1, "exit_straight": len(middle), "exit_left": 1}
+        conns = [f'  <connection from="{ROAD}" to="{edge}" fromLane="{lane}" toLane="{min(lane, m - 1)}"/>'
+                 for edge, m in exit_lanes.items() for lane in range(n)]
+    else:
+        conns = [f'  <connection from="{ROAD}" to="exit_right" fromLane="0" toLane="0"/>']
+        conns += [
+            f'  <connection from="{ROAD}" to="exit_straight" fromLane="{lane}" toLane="{i}"/>'
+            for i, lane in enumerate(middle)
+        ]
+        conns.append(f'  <connection from="{ROAD}" to="exit_left" fromLane="{n - 1}" toLane="0"/>')
     connections = "<connections>\n" + "\n".join(conns) + "\n</connections>\n"
     return {"nod": nodes, "edg": edges, "con": connections}
 
@@ -80,23 +90,25 @@ def _network_sources(cfg: HighwayConfig) -> dict[str, str]:
 def _routes_text(cfg: HighwayConfig) -> str:
     share = {"cav": cfg.penetration, "hdv": 1.0 - cfg.penetration}
     lines = ["<routes>"]
+    # HDVs: the car-following model below and LC2013 lane changing head for their exit lanes.
+    krauss = f'carFollowModel="Krauss" maxSpeed="{cfg.speed_limit}"'
+    model = IDM_FLOW if cfg.car_following == "idm" else krauss
     for vtype in VEHICLE_TYPES:
-        # HDVs: SUMO's Krauss car-following and LC2013 lane changing head for their exit lanes.
         color = "0,120,255" if vtype == "cav" else "200,200,200"
-        lines.append(
-            f'  <vType id="{vtype}" length="{cfg.cav_length}" maxSpeed="{cfg.speed_limit}" '
-            f'color="{color}" carFollowModel="Krauss" laneChangeModel="LC2013"/>'
-        )
+        lines.append(f'  <vType id="{vtype}" length="{cfg.cav_length}" {model} color="{color}" '
+                     'laneChangeModel="LC2013"/>')
     for objective in OBJECTIVES:
         lines.append(f'  <route id="r_{objective}" edges="{ROAD} {EXIT_EDGES[objective]}"/>')
+    depart_speed = "max" if cfg.depart_speed is None else f"{cfg.depart_speed:g}"
     for vtype in VEHICLE_TYPES:
-        for objective in OBJECTIVES:
-            rate = cfg.inflow_per_s * share[vtype] / len(OBJECTIVES)
+        for objective, prob in zip(OBJECTIVES, cfg.objective_probs):
+            rate = cfg.inflow_per_s * share[vtype] * prob
             if rate <= 0:
                 continue
+            period = f"exp({rate:.10g})" if cfg.inflow == "poisson" else f"{1.0 / rate:.10g}"
             lines.append(
                 f'  <flow id="{vtype}_{objective}" type="{vtype}" route="r_{objective}" begin="0" '
-                f'end="1e9" period="exp({rate:.10g})" departLane="random" departSpeed="max"/>'
+                f'end="1e9" period="{period}" departLane="random" departSpeed="{depart_speed}"/>'
             )
     lines.append("</routes>")
     return "\n".join(lines) + "\n"

@@ -26,13 +26,14 @@ TRACI_TIMEOUT_S = 60.0
 
 
 def sumo_command(cfg: HighwayConfig, net: Path, routes: Path, seed: int, gui: bool) -> list[str]:
-    """The SUMO command line: 0.1 s steps, real collisions, no teleports hiding jams."""
+    """The SUMO command line: 0.1 s steps, real collisions (removed by default), no teleports
+    hiding jams."""
     return [
         sumo_binary("sumo-gui" if gui else "sumo"),
         "-n", str(net), "-r", str(routes),
         "--step-length", str(cfg.step_length),
         "--seed", str(int(seed)),
-        "--collision.action", "remove",
+        "--collision.action", cfg.collision_action,
         "--collision.mingap-factor", "0",
         "--collision.check-junctions", "true",
         "--time-to-teleport", "-1",

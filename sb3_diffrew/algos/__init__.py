@@ -78,6 +78,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "mixer_embed_dim": (1, 1e6, True), "hypernet_dim": (1, 1e6, True),
     "rmsprop_alpha": (0.0, 1.0, False), "rmsprop_eps": (0.0, 1.0, False),
     "td_lambda": (0.0, 1.0, True), "updates_per_episode": (1, 1e6, True),
+    "local_q_l1": (0.0, 1e3, True),
 }
 
 

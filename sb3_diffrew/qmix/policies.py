@@ -10,16 +10,21 @@ from torch import nn
 class RNNAgent(nn.Module):
     """Per-slot Q-network shared by all slots: MLP -> GRUCell(hidden) -> Q over actions."""
 
-    def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64) -> None:
+    def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64,
+                 local_head: bool = False) -> None:
         super().__init__()
         self.hidden_dim = hidden_dim
         self.fc1 = nn.Linear(input_dim, hidden_dim)
         self.rnn = nn.GRUCell(hidden_dim, hidden_dim)
         self.fc2 = nn.Linear(hidden_dim, n_actions)
+        # The authors' agent adds a second linear "local Q" head to the Q-values, pulled
+        # towards zero by an L1 term in the loss (QMIX ``local_q_l1``).
+        self.local = nn.Linear(hidden_dim, n_actions) if local_head else None
 
     def forward(self, inputs: th.Tensor, hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         h = self.rnn(F.relu(self.fc1(inputs)), hidden)
-        return self.fc2(h), h
+        q = self.fc2(h)
+        return (q if self.local is None else q + self.local(h)), h
 
 
 class QMixer(nn.Module):

@@ -54,6 +54,12 @@ class QMIX:
     :param double_q: arg-max over available actions with the live network
     :param slot_id: add a one-hot slot id to the agent input
     :param updates_per_episode: learner updates per finished episode
+    :param local_q_l1: weight of the authors' L1 term on a second "local Q" head added to the
+        agent's Q-values (their code: 0.1); 0 builds no such head
+    :param zero_state: feed the mixer an all-zero state, as the authors' code did (looks like
+        a bug: the mixer then ignores the state); off in every profile
+    :param mix_padded_slots: let empty slots' Q-values into the mixer, as the authors' code
+        did (looks like a bug); off in every profile
     :param seed: seed of torch, numpy, random and the env
     :param device: ``cpu``, ``cuda`` or ``auto``
     """
@@ -66,7 +72,8 @@ class QMIX:
                  hidden_dim: int = 64, mixer_embed_dim: int = 32, hypernet_dim: int = 64,
                  grad_clip: float = 10.0, optimizer: str = "rmsprop", rmsprop_alpha: float = 0.99,
                  rmsprop_eps: float = 1e-5, td_lambda: float = 0.0, double_q: bool = True,
-                 slot_id: bool = False, updates_per_episode: int = 1, seed: int | None = None,
+                 slot_id: bool = False, updates_per_episode: int = 1, local_q_l1: float = 0.0,
+                 zero_state: bool = False, mix_padded_slots: bool = False, seed: int | None = None,
                  device: str = "cpu", dims: dict[str, int] | None = None) -> None:
         args = dict(locals())
         if optimizer not in ("rmsprop", "adam"):
@@ -114,7 +121,8 @@ class QMIX:
     def _build(self) -> None:
         d = self.dims
         self.input_dim = d["obs_dim"] + d["n_actions"] + (d["n_slots"] if self.slot_id else 0)
-        self.agent = RNNAgent(self.input_dim, d["n_actions"], self.hidden_dim).to(self.device)
+        self.agent = RNNAgent(self.input_dim, d["n_actions"], self.hidden_dim,
+                              local_head=self.local_q_l1 > 0).to(self.device)
         self.mixer = QMixer(d["n_slots"], d["state_dim"], self.mixer_embed_dim,
                             self.hypernet_dim).to(self.device)
         self.target_agent = copy.deepcopy(self.agent)
@@ -276,8 +284,10 @@ class QMIX:
         self.target_agent.load_state_dict(self.agent.state_dict())
         self.target_mixer.load_state_dict(self.mixer.state_dict())
 
-    def _q_sequences(self, agent: RNNAgent, batch: dict[str, th.Tensor]) -> th.Tensor:
-        """Per-slot Q over a batch of episodes: (B, T+1, K, A)."""
+    def _q_sequences(self, agent: RNNAgent, batch: dict[str, th.Tensor],
+                     hiddens: list | None = None) -> th.Tensor:
+        """Per-slot Q over a batch of episodes: (B, T+1, K, A); the GRU states into
+        ``hiddens`` if given."""
         obs, active, actions = batch["obs"], batch["active"], batch["actions"]
         b, t1, k, _ = obs.shape
         last_action = th.cat([th.full_like(actions[:, :1], -1), actions], dim=1)[:, :t1]
@@ -289,14 +299,21 @@ class QMIX:
             keep = last_active[:, t].reshape(-1, 1).float()
             q, hidden = agent(inputs[:, t].reshape(b * k, -1), hidden * keep)
             out.append(q.view(b, k, -1))
+            if hiddens is not None:
+                hiddens.append(hidden.view(b, k, -1))
         return th.stack(out, dim=1)
 
     def loss(self, batch: dict[str, th.Tensor]) -> th.Tensor:
         """Masked TD loss of a batch of episodes (mean over filled steps)."""
         active = batch["active"].float()
-        q_live = self._q_sequences(self.agent, batch)
+        # Options reproducing what look like bugs of the authors' code (off by default):
+        # padded slots' Q-values inside the mixer, and an all-zero state.
+        mixed = th.ones_like(active) if self.mix_padded_slots else active
+        state = th.zeros_like(batch["state"]) if self.zero_state else batch["state"]
+        hiddens: list = []
+        q_live = self._q_sequences(self.agent, batch, hiddens if self.local_q_l1 > 0 else None)
         chosen = th.gather(q_live[:, :-1], 3, batch["actions"].unsqueeze(-1)).squeeze(-1)
-        q_tot = self.mixer(chosen * active[:, :-1], batch["state"][:, :-1])
+        q_tot = self.mixer(chosen * mixed[:, :-1], state[:, :-1])
         with th.no_grad():
             q_next = self._q_sequences(self.target_agent, batch)[:, 1:]
             avail = batch["avail"][:, 1:]
@@ -305,11 +322,16 @@ class QMIX:
                 next_q = th.gather(q_next, 3, best).squeeze(-1)
             else:
                 next_q = q_next.masked_fill(~avail, -th.inf).max(-1).values
-            next_tot = self.target_mixer(next_q * active[:, 1:], batch["state"][:, 1:])
+            next_tot = self.target_mixer(next_q * mixed[:, 1:], state[:, 1:])
             targets = self._targets(batch["reward"], batch["terminated"], batch["filled"], next_tot)
         filled = batch["filled"]
         td = (q_tot - targets) * filled
-        return (td**2).sum() / filled.sum().clamp(min=1.0)
+        loss = (td**2).sum() / filled.sum().clamp(min=1.0)
+        if self.local_q_l1 > 0:  # the authors' L1 pull of the local-Q head towards zero
+            local = self.agent.local(th.stack(hiddens[:-1], dim=1)).abs().mean(-1)  # (B, T, K)
+            weight = filled.unsqueeze(-1) * active[:, :-1]
+            loss = loss + self.local_q_l1 * (local * weight).sum() / weight.sum().clamp(min=1.0)
+        return loss
 
     def _targets(self, reward, terminated, filled, next_tot) -> th.Tensor:
         not_done = 1.0 - terminated

@@ -9,6 +9,11 @@ from typing import Any
 from envs.highway.validation import check_fields
 
 CENTERING_MODES = ("simple", "fixed")
+DR_FLOWS = ("mean", "sum")
+DR_NORMS = ("mean", "n+1")
+DR_SAFETY = ("collision", "headway", "none")
+DR_ARRIVALS = ("once", "zone", "none")
+DR_SPEED_REFERENCES = ("post", "prev")
 
 
 @dataclass(frozen=True)
@@ -46,9 +51,35 @@ class RewardConfig:
     dr_road_length: float | None = None
     """l of Eq. 21; None takes the env's road length (250 m)."""
     dr_arrival: float = 30.0
-    """"Reward for arrival": added per CAV that left the road in a target lane this step."""
-    dr_high_speed: float = 0.8
-    """r_a (Eq. 20) is 1 when accelerating, or keeping a speed >= this fraction of v_max."""
+    """"Reward for arrival" (Table 2: 30), paid as ``dr_arrival_mode`` says."""
+    dr_arrival_mode: str = "once"
+    """``once``: per CAV that left the road in a target lane this step (our reading of the
+    paper; flagged: the paper does not say). ``zone``: the authors' code, per CAV per step in
+    the last ``dr_arrival_zone`` metres, in a target lane, faster than
+    ``dr_arrival_min_speed``. ``none``: no arrival reward."""
+    dr_arrival_zone: float = 30.0
+    """Length (m) of the zone before the road's end in which ``zone`` pays."""
+    dr_arrival_min_speed: float = 5.0
+    """Speed (m/s) a CAV must exceed in the zone for ``zone`` to pay."""
+    dr_keep_speed: float = 18.0
+    """r_a (Eq. 20) is 1 when accelerating, or keeping a speed above this (m/s). Paper silent
+    ("keep high speed"); from the authors' code: post-step speed + 2 > 20."""
+    dr_keep_speed_on: str = "post"
+    """``post``: the speed after the step (the authors' code); ``prev``: before it."""
+    dr_flow: str = "mean"
+    """r_flow (Eq. 24): ``mean`` of v / norm over the road's vehicles (the paper) or ``sum``
+    (the authors' code)."""
+    dr_flow_norm: float | None = None
+    """The speed r_flow divides by; None: v_max (the paper). The authors' code: 30."""
+    dr_norm: str = "mean"
+    """How the per-CAV action and position terms become the team's: ``mean`` over the acting
+    CAVs (the paper's 1/N) or ``n+1``: sum / (N + 1) (the authors' code)."""
+    dr_safety: str = "collision"
+    """r_safe (Eq. 25): ``collision``, vehicles in a collision this step (the paper);
+    ``headway``: CAVs closer than ``dr_headway`` to their leader, every step (the authors'
+    code, which never penalised collisions); ``none``."""
+    dr_headway: float = 10.0
+    """Front-to-front distance (m: bumper gap + vehicle length) under which ``headway`` counts."""
     dr_team: bool = True
     """True (the paper): every CAV gets the team reward mean_i(w1 r_a + w2 r_p) + shared terms.
     False (beyond the paper): per-CAV credit, each CAV gets its own w1 r_a + w2 r_p and its own
@@ -72,8 +103,15 @@ class RewardConfig:
             raise ValueError(f"dr_zeta={self.dr_zeta!r} must be >= 0 (lateral decay of Eq. 21)")
         if self.dr_road_length is not None and self.dr_road_length <= 0:
             raise ValueError(f"dr_road_length={self.dr_road_length!r} must be > 0 or None")
-        if not 0.0 <= self.dr_high_speed <= 1.0:
-            raise ValueError(f"dr_high_speed={self.dr_high_speed!r} is out of range: allowed is [0, 1]")
+        for name in ("dr_keep_speed", "dr_arrival_zone", "dr_arrival_min_speed", "dr_headway"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
+        if self.dr_flow_norm is not None and self.dr_flow_norm <= 0:
+            raise ValueError(f"dr_flow_norm={self.dr_flow_norm!r} must be > 0 m/s or None")
+        for name, allowed in (("dr_arrival_mode", DR_ARRIVALS), ("dr_keep_speed_on", DR_SPEED_REFERENCES),
+                              ("dr_flow", DR_FLOWS), ("dr_norm", DR_NORMS), ("dr_safety", DR_SAFETY)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}={getattr(self, name)!r} is unknown: allowed are {allowed}")
         object.__setattr__(self, "dr_omega", tuple(float(w) for w in self.dr_omega))
 
     @classmethod

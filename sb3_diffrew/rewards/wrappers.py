@@ -158,38 +158,68 @@ class CenteredReward(GeneralReward):
 class DifferentiatedReward(TeamRewardWrapper):
     """DR, Eq. 19: mean_i(w1 r_a + w2 r_p) + w3 r_flow + w4 r_safe, plus the arrival reward.
 
-    r_a (Eq. 20) is 1 when the CAV accelerates, or keeps a speed >= ``dr_high_speed`` v_max;
+    r_a (Eq. 20) is 1 when the CAV accelerates, or keeps a speed above ``dr_keep_speed``;
     r_p (Eq. 22) = v . grad f_p at the position where the CAV took its action, with v_x the
     speed it drove during the step and v_y the lane change it made; r_flow (Eq. 24) the mean
     v / v_max of all vehicles on the road; r_safe (Eq. 25) the number of vehicles involved in
-    a collision; ``dr_arrival`` per CAV that left the road in a target lane.
+    a collision; ``dr_arrival`` per CAV that left the road in a target lane. Every choice the
+    authors' code made differently is an option of ``RewardConfig`` (``dr_norm``, ``dr_flow``,
+    ``dr_safety``, ``dr_arrival_mode``).
     """
 
     name = "dr"
+
+    def __init__(self, env, config: RewardConfig | None = None) -> None:
+        super().__init__(env, config)
+        self._vehicle_length = env.unwrapped.config.cav_length
 
     def team_reward(self, record: dict[str, Any]) -> Components:
         c = self.reward_config
         w1, w2, w3, w4 = c.dr_omega
         lon = record["action"] % 3
-        r_a = (lon == 2) | ((lon == 1) & (record["v_prev"] >= c.dr_high_speed * self._speed_limit))
+        speed = record["v"] if c.dr_keep_speed_on == "post" else record["v_prev"]
+        r_a = (lon == 2) | ((lon == 1) & (speed > c.dr_keep_speed))
         goal = record["goal"]
+        lo, hi = self._target_lo[goal], self._target_hi[goal]
         r_p = position_reward(
-            record["x_prev"], record["lane_prev"], record["v"], record["lane_change"],
-            self._target_lo[goal], self._target_hi[goal],
+            record["x_prev"], record["lane_prev"], record["v"], record["lane_change"], lo, hi,
             c.dr_road_length or self._road_length, c.dr_sigma, c.dr_zeta,
         )
-        road_v = record["road_v"]
-        r_flow = float(np.mean(road_v)) / self._speed_limit if len(road_v) else 0.0
-        arrived = record["exit"] == "success"
+        road_v = np.asarray(record["road_v"], dtype=float)
+        norm = c.dr_flow_norm or self._speed_limit
+        r_flow = (float(np.sum(road_v)) if c.dr_flow == "sum" else
+                  float(np.mean(road_v)) if len(road_v) else 0.0) / norm
+        arrived = self._arrivals(record, lo, hi)
         self._own = w1 * r_a + w2 * r_p + c.dr_arrival * arrived  # each CAV's own terms
+        per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         return {
-            "action": w1 * float(np.mean(r_a)),
-            "position": w2 * float(np.mean(r_p)),
+            "action": w1 * float(np.sum(r_a)) / per_cav,
+            "position": w2 * float(np.sum(r_p)) / per_cav,
             "flow": w3 * r_flow,
-            "safety": w4 * float(record["n_collided"]),
+            "safety": w4 * self._safety(record),
             # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
             "arrival": c.dr_arrival * float(np.sum(arrived) if c.dr_team else np.mean(arrived)),
         }
+
+    def _arrivals(self, record: dict[str, Any], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Per CAV: 1 where the arrival reward pays this step."""
+        c = self.reward_config
+        if c.dr_arrival_mode == "once":
+            return (record["exit"] == "success").astype(float)
+        if c.dr_arrival_mode == "none":
+            return np.zeros(len(record["exit"]))
+        in_zone = self._road_length - record["x"] < c.dr_arrival_zone
+        in_target = (record["lane"] >= lo) & (record["lane"] <= hi)
+        return (in_zone & in_target & (record["v"] > c.dr_arrival_min_speed)).astype(float)
+
+    def _safety(self, record: dict[str, Any]) -> float:
+        mode = self.reward_config.dr_safety
+        if mode == "collision":
+            return float(record["n_collided"])
+        if mode == "none":
+            return 0.0
+        headway = np.asarray(record["gap"], dtype=float) + self._vehicle_length
+        return float(np.sum(np.nan_to_num(headway, nan=np.inf) < self.reward_config.dr_headway))
 
     def agent_rewards(self, record: dict[str, Any], components: Components) -> np.ndarray | None:
         if self.reward_config.dr_team:

@@ -1,0 +1,59 @@
+"""Settings profiles for a whole run: scenario (``envs.highway.profiles``), reward and
+algorithm defaults. A profile sits between the dataclass defaults and what the user gives
+(explicit flags, ``--set``): defaults < profile < user.
+
+- ``paper`` (default): the paper's text where it is explicit (Table 1, Table 2, Eq. 18-25);
+  where it is silent, the authors' code (departure speed 5 m/s, the r_a keep-speed threshold
+  of 18 m/s on the post-step speed, the 1 m lane-change gap mask). The arrival reward is paid
+  once per CAV at a target-lane exit (the paper's "Reward for arrival 30"; flagged, since the
+  authors' code pays it per step in a zone).
+- ``authors``: what their released code ran, for comparisons with Tables 3-5 (which came
+  from that code): the scenario of ``envs.highway.profiles``, DR with sum-aggregated flow
+  over 30 m/s, terms divided by n + 1, a headway safety term instead of collisions, the
+  per-step zone arrival reward, and their QMIX settings with the local-Q L1 term.
+
+What looks like a bug in their code is an option too, off in both profiles: QMIX
+``zero_state`` and ``mix_padded_slots``, HighwayConfig ``full_penetration_half_agents``, and
+seats ``seat_order="position"`` (slots re-sorted by position every step).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from envs.highway.profiles import ENV_PROFILES, PROFILE_NAMES, check_profile, profile_env
+
+REWARD_PROFILES: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "authors": {
+        "dr_flow": "sum", "dr_flow_norm": 30.0,
+        "dr_norm": "n+1",
+        "dr_keep_speed": 18.0, "dr_keep_speed_on": "post",
+        "dr_safety": "headway", "dr_headway": 10.0,
+        "dr_arrival_mode": "zone", "dr_arrival_zone": 30.0, "dr_arrival_min_speed": 5.0,
+    },
+}
+
+HYPERPARAM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
+    "paper": {},
+    "authors": {
+        "qmix": {"learning_rate": 5e-4, "gamma": 0.99, "batch_size": 4, "buffer_size": 5000,
+                 "learning_starts_episodes": 4, "target_update_episodes": 200,
+                 "epsilon_anneal_episodes": 276,  # 50,000 env steps of 181
+                 "local_q_l1": 0.1},
+        # MAPPO and MADQN are not in their repository: the paper's Table 2 values stay.
+    },
+}
+
+# Run settings: at the authors' density 8 seats leave ~18 % of CAVs unseated at p = 1.0
+# (measured, 30 episodes); 16 seats cover them.
+RUN_PROFILES: dict[str, dict[str, Any]] = {"paper": {}, "authors": {"n_seats": 16}}
+
+__all__ = ["PROFILE_NAMES", "ENV_PROFILES", "check_profile", "profile_env", "profile_settings"]
+
+
+def profile_settings(name: str, algo: str) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """(env fields, reward fields, hyperparameters) that profile ``name`` sets for ``algo``."""
+    check_profile(name)
+    return (dict(ENV_PROFILES[name]), dict(REWARD_PROFILES[name]),
+            dict(HYPERPARAM_PROFILES[name].get(algo, {})))
