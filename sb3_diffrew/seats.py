@@ -142,6 +142,9 @@ class SeatedHighway:
     # --- seats ----------------------------------------------------------------------------
     def _seat_new(self, obs: dict[str, np.ndarray]) -> None:
         """Give every live, unseated CAV the lowest free seat (not one freed this step)."""
+        if self.base.config.seat_order == "position":
+            self._seat_by_position(obs)
+            return
         live = set(self.base.agents)
         waiting = [a for a in obs if a not in self._seat_of and a in live]
         if not waiting:
@@ -149,6 +152,14 @@ class SeatedHighway:
         free = [s for s in range(self.n_seats) if self._occupant[s] is None and s not in self._cooling]
         for agent, seat in zip(waiting, free):
             self._seat_of[agent], self._occupant[seat] = seat, agent
+
+    def _seat_by_position(self, obs: dict[str, np.ndarray]) -> None:
+        """The authors' order: the live CAVs in seats 0, 1, ... by position, every step."""
+        base = self.base
+        live = sorted((a for a in obs if a in set(base.agents)),
+                      key=lambda a: base._x[base.agent_name_mapping[a]])[: self.n_seats]
+        self._seat_of = {agent: seat for seat, agent in enumerate(live)}
+        self._occupant = [*live, *[None] * (self.n_seats - len(live))]
 
     def _output(self, obs, infos, rew, done_seats, terminal_obs, exits, summary,
                 end: bool = False) -> SeatStep:

@@ -320,3 +320,21 @@ def test_local_q_l1_adds_a_local_head_pulled_towards_zero(real_qmix_batch):
     full = with_head.loss(batch).item()
     with_head.local_q_l1 = 0.0  # the same Q-values without the L1 term
     assert full - with_head.loss(batch).item() == pytest.approx(0.1 * 10.0, abs=0.01)
+
+
+def test_position_seat_order_sorts_the_seats_by_position_every_step():
+    from envs.highway.config import HighwayConfig
+    from sb3_diffrew.seats import SeatedHighway
+
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=150, seat_order="position"), "dr",
+                        n_seats=8)
+    try:
+        env.reset(seed=0)
+        for _ in range(30):
+            env.step(np.full(env.n_seats, KEEP))
+            seated = [a for a in env._occupant if a is not None]
+            xs = [env.base._x[env.base.agent_name_mapping[a]] for a in seated]
+            assert len(seated) >= 2 and xs == sorted(xs)
+            assert env._occupant[: len(seated)] == seated  # the lowest seats, no holes
+    finally:
+        env.close()
