@@ -407,8 +407,10 @@ def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: fl
                                       failure_config=tune.FailureConfig(max_failures=max_retries),
                                       callbacks=[progress.callback], verbose=0),
         )
-        results = tuner.fit()
-        progress.close()
+        try:
+            results = tuner.fit()
+        finally:
+            progress.close()
     finally:
         ray.shutdown()
     finished = [c.name for c in cells if cell_status(folder, spec, c)[0] == "done"]

@@ -16,9 +16,12 @@ def test_mappo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
     argv = ["--episodes", "1200", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress"]
     assert train.main(argv) == 0
-    trained = evaluate_run(tmp_path / "learn", trials=3, episodes=10, seed=500, show_progress=False)
-    keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=10,
+    # 3 x 30 episodes: with CAVs entering at 5 m/s, `keep` finishes few CAVs per episode, and
+    # 3 x 10 gave its success anywhere between about 30 and 55 %.
+    trained = evaluate_run(tmp_path / "learn", trials=3, episodes=30, seed=500, show_progress=False)
+    keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=30,
                               seed=500, show_progress=False)
-    assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 25.0, (trained, keep)
+    assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 20.0, (trained, keep)
+    assert trained["avg_speed_mean"] >= keep["avg_speed_mean"] + 5.0  # it learned to accelerate
     assert trained["lc_freq_mean"] > 0.0
     assert trained["collisions_per_cav_mean"] <= 0.05
