@@ -118,10 +118,12 @@ from .highway.profiles import profile_env
 __all__ = ["HighwayConfig", "HighwayEnv", "env", "parallel_env", "raw_env"]
 
 
-def parallel_env(profile: str = "paper", **kwargs: Any) -> HighwayEnv:
+def parallel_env(profile: str = "paper", config: HighwayConfig | None = None, **kwargs: Any) -> HighwayEnv:
     """The highway scenario as a PettingZoo ParallelEnv; ``profile`` picks the scenario
     (``paper`` or ``authors``, see ``envs.highway.profiles``), keywords are HighwayConfig
-    fields on top of it."""
+    fields on top of it. A whole ``config`` may be given instead of the profile."""
+    if config is not None:
+        return HighwayEnv(config, **kwargs)
     return HighwayEnv(profile_env(profile, **kwargs))
 
 
