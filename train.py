@@ -32,7 +32,7 @@ from sb3_diffrew.run import (
     record_command,
     save_config,
 )
-from sb3_diffrew.seats import check_n_seats
+from sb3_diffrew.seats import check_n_seats, default_n_seats
 
 DEFAULT_EPISODES = 2000  # MAPPO + DR at 50 %: greedy success > 90 % (README), ~4 min on 2 cores
 
@@ -61,8 +61,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
                         "more fight the env workers)")
     p.add_argument("--n-seats", type=int, default=None,
-                   help=f"learner seats per env copy (rows the learner computes on; see README; "
-                        f"default: the profile's: paper {run.n_seats}, authors 16)")
+                   help="learner seats per env copy (rows the learner computes on; see README; "
+                        "default: 8 up to 50 %% penetration, 16 above; authors profile: 16)")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")
@@ -123,7 +123,7 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     if args.eval_every > 0 and args.eval_episodes < 1:
         raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
     n_seats = args.n_seats if args.n_seats is not None else \
-        RUN_PROFILES[args.profile].get("n_seats", RunConfig().n_seats)
+        RUN_PROFILES[args.profile].get("n_seats") or default_n_seats(env_config)
     check_n_seats(n_seats, env_config)
     return RunConfig(algo=args.algo, reward=args.reward, profile=args.profile, seed=args.seed,
                      episodes=episodes,

@@ -338,3 +338,13 @@ def test_position_seat_order_sorts_the_seats_by_position_every_step():
             assert env._occupant[: len(seated)] == seated  # the lowest seats, no holes
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("penetration, seats", [(0.25, 8), (0.5, 8), (0.75, 16), (1.0, 16)])
+def test_default_seats_follow_the_penetration(penetration, seats):
+    import train
+
+    args, _ = train.parse_args(["--penetration", str(penetration)])
+    assert train.build_config(args).n_seats == seats
+    args, _ = train.parse_args(["--penetration", str(penetration), "--n-seats", "4"])
+    assert train.build_config(args).n_seats == 4  # an explicit flag wins
