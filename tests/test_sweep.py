@@ -113,6 +113,23 @@ def test_sweep_stopped_mid_run_resumes_without_redoing_finished_cells(tmp_path):
         assert len(pd.read_csv(run / "progress.csv")) == 30  # no episode lost or logged twice
 
 
+def test_a_failing_cell_is_retried_and_recorded_while_the_others_finish(tmp_path):
+    args = ["--algos", "mappo", "--rewards", "dr", "gr", "--penetrations", "0.5", "--seeds", "0",
+            "--episodes", "2", "--eval-trials", "1", "--eval-episodes", "1", "--cpus-per-run", "1",
+            "--num-cpus", "2", "--max-retries", "1", "--no-progress", "--name", "fail"]
+    broken = tmp_path / "fail" / "runs" / "mappo_gr_p0.5_s0"
+    (broken / "checkpoints").mkdir(parents=True)
+    (broken / "config.yaml").write_text("algo: [unclosed\n")  # train.py --resume exits 2 on it
+    (broken / "checkpoints" / "ep_0000001.safetensors").write_bytes(b"not a model")
+    done = run_sweep(args, tmp_path)
+    assert done.returncode == 1, done.stdout + done.stderr
+    assert (tmp_path / "fail" / "runs" / "mappo_dr_p0.5_s0" / DONE_FILE).exists()
+    failures = pd.read_csv(tmp_path / "fail" / "failures.csv")
+    assert failures["cell"].tolist() == ["mappo_gr_p0.5_s0"]
+    log = (tmp_path / "fail" / "logs" / "mappo_gr_p0.5_s0.log").read_text()
+    assert log.count("train.py --no-progress --resume") == 2  # the first try and one retry
+
+
 @pytest.mark.parametrize("bad, message", [
     (["--algos", "ppo"], "rejects"),
     (["--penetrations", "1.5"], "penetration"),
