@@ -1,0 +1,203 @@
+"""A sweep's cells on disk: the spec, each cell's run folder and status, its commands."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parent.parent.parent
+SPEC_FILE = "sweep.yaml"
+DONE_FILE = "cell_done.json"
+PROGRESS_WINDOW = 100  # episodes in the running success rate and return reported to Tune
+
+
+@dataclass(frozen=True)
+class Cell:
+    algo: str
+    reward: str
+    penetration: float
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.algo}_{self.reward}_p{self.penetration:g}_s{self.seed}"
+
+
+@dataclass
+class SweepSpec:
+    """A sweep's axes and the settings its runs share."""
+
+    name: str
+    algos: list[str]
+    rewards: list[str]
+    penetrations: list[float]
+    seeds: list[int]
+    episodes: int = 50000
+    sets: list[str] = dataclasses.field(default_factory=list)
+    eval_trials: int = 3
+    eval_episodes: int = 1000
+    n_envs: int = 1
+    profile: str = "paper"
+
+    SHARED = ("episodes", "sets", "eval_trials", "eval_episodes", "n_envs", "profile")
+
+    def cells(self) -> list[Cell]:
+        return [Cell(a, r, float(p), int(s)) for a in self.algos for r in self.rewards
+                for p in self.penetrations for s in self.seeds]
+
+    def shared(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.SHARED}
+
+
+class SweepError(ValueError):
+    """A sweep that cannot start as asked (the command line exits with 2)."""
+
+
+def sweep_dir(root: Path, name: str) -> Path:
+    return (Path(root) / name).resolve()
+
+
+def record_spec(folder: Path, spec: SweepSpec) -> None:
+    """Write ``sweep.yaml`` on the first invocation; later ones must share its settings (the
+    axes may grow: new cells join the sweep)."""
+    path = folder / SPEC_FILE
+    if path.exists():
+        saved = yaml.safe_load(path.read_text()) or {}
+        differs = {k: (saved.get(k), v) for k, v in spec.shared().items() if saved.get(k) != v
+                   and not (k == "episodes" and v > saved.get(k, v))}  # a longer budget is fine
+        if differs:
+            lines = "; ".join(f"{k}: sweep has {old!r}, asked {new!r}" for k, (old, new) in differs.items())
+            raise SweepError(f"sweep {folder} was started with other settings ({lines}); "
+                             "use the same ones to resume it, or another --name")
+        axes = {k: sorted(set(saved.get(k, [])) | set(getattr(spec, k)))
+                for k in ("algos", "rewards", "penetrations", "seeds")}
+        saved["episodes"] = spec.episodes
+        path.write_text(yaml.safe_dump({**saved, **axes}, sort_keys=False))
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(dataclasses.asdict(spec), sort_keys=False))
+
+
+def cell_dir(folder: Path, cell: Cell) -> Path:
+    return folder / "runs" / cell.name
+
+
+def cell_status(folder: Path, spec: SweepSpec, cell: Cell) -> tuple[str, int]:
+    """("done" | "partial" | "new", episodes trained so far)."""
+    run = cell_dir(folder, cell)
+    if is_done(run, spec):
+        return "done", spec.episodes
+    if (run / "config.yaml").exists():
+        return "partial", trained_episodes(run)
+    return "new", 0
+
+
+def is_done(run: Path, spec: SweepSpec) -> bool:
+    """Trained for the sweep's budget and evaluated (a longer budget makes a cell partial)."""
+    path = run / DONE_FILE
+    return path.exists() and int(json.loads(path.read_text())["episodes"]) >= spec.episodes
+
+
+def trained_episodes(run: Path) -> int:
+    """Episodes in the run's ``progress.csv`` (its last line), 0 when there is none."""
+    path = run / "progress.csv"
+    if not path.exists():
+        return 0
+    with open(path, "rb") as fh:
+        fh.seek(0, os.SEEK_END)
+        fh.seek(max(0, fh.tell() - 4096))
+        last = fh.read().decode(errors="replace").strip().splitlines()[-1]
+    head = last.split(",", 1)[0]
+    return int(head) if head.isdigit() else 0
+
+
+def prepare_run_folder(folder: Path, run: Path) -> None:
+    """Make ``run`` either resumable (a config and a checkpoint) or absent. A folder left by
+    a crash before its first checkpoint cannot be resumed: a folder holding only the lock and
+    the command log is cleared (nothing was trained), any other is moved to
+    ``<sweep>/abandoned/`` (kept, out of the report's way), and the cell starts anew."""
+    if not run.exists():
+        return
+    leftovers = {p.name for p in run.iterdir()}
+    if (run / "config.yaml").exists() and any((run / "checkpoints").glob("ep_*.safetensors")):
+        return
+    if leftovers <= {".lock", "command.txt"}:
+        for name in leftovers:
+            (run / name).unlink()
+        run.rmdir()
+        return
+    target = folder / "abandoned" / f"{run.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    run.rename(target)
+    print(f"{run} had no checkpoint to resume from: moved to {target}", file=sys.stderr)
+
+
+def train_command(spec: SweepSpec, cell: Cell, run: Path) -> list[str]:
+    base = [sys.executable, str(REPO_ROOT / "train.py"), "--no-progress"]
+    if (run / "config.yaml").exists():
+        return [*base, "--resume", str(run), "--episodes", str(spec.episodes)]
+    sets = [arg for item in spec.sets for arg in ("--set", item)]
+    return [*base, "--algo", cell.algo, "--reward", cell.reward, "--penetration", f"{cell.penetration:g}",
+            "--seed", str(cell.seed), "--episodes", str(spec.episodes), "--n-envs", str(spec.n_envs),
+            "--profile", spec.profile, "--run-dir", str(run.parent), "--run-name", run.name, *sets]
+
+
+def evaluate_command(spec: SweepSpec, run: Path) -> list[str]:
+    return [sys.executable, str(REPO_ROOT / "evaluate.py"), str(run), "--trials", str(spec.eval_trials),
+            "--episodes", str(spec.eval_episodes), "--no-reference", "--no-progress"]
+
+
+def progress_metrics(run: Path) -> dict[str, float]:
+    """Episodes so far, and the success rate and team return of the last episodes."""
+    path = run / "progress.csv"
+    if not path.exists():
+        return {"episodes": 0}
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))[-PROGRESS_WINDOW:]
+    if not rows:
+        return {"episodes": 0}
+
+    def mean(key: str) -> float:
+        values = [float(r[key]) for r in rows if r.get(key) not in (None, "", "nan")]
+        return sum(values) / len(values) if values else float("nan")
+
+    return {"episodes": int(rows[-1]["episode"]), "success_rate": mean("success_rate"),
+            "team_return": mean("team_return")}
+
+
+def finish_cell(spec: SweepSpec, run: Path) -> dict[str, float]:
+    """Write ``cell_done.json`` (atomically) from the run's evaluation; its metrics."""
+    with open(run / "eval" / "metrics.csv") as fh:
+        row = next(csv.DictReader(fh))
+    metrics = {"episodes": trained_episodes(run),
+               **{k: float(row[f"{k}_mean"] or "nan") for k in ("success_rate", "avg_speed", "min_gap",
+                                                      "lc_freq", "collisions_per_cav")},
+               "eval_return": float(row["return_mean"])}
+    done = {"episodes": metrics["episodes"], "eval_trials": spec.eval_trials,
+            "eval_episodes": spec.eval_episodes, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "metrics": metrics}
+    tmp = run / f"{DONE_FILE}.tmp"
+    tmp.write_text(json.dumps(done, indent=1))
+    tmp.replace(run / DONE_FILE)
+    return metrics
+
+
+def record_failures(folder: Path, failures: list[tuple[str, str]]) -> None:
+    path = folder / "failures.csv"
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        writer = csv.writer(fh)
+        if new:
+            writer.writerow(["time", "cell", "error", "log"])
+        for name, error in failures:
+            writer.writerow([time.strftime("%Y-%m-%d %H:%M:%S"), name, error.strip().splitlines()[-1][:500],
+                             str(folder / "logs" / f"{name}.log")])
