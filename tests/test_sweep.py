@@ -152,3 +152,19 @@ def test_resuming_a_sweep_with_other_settings_is_refused(tiny_sweep, capsys):
                     "--set", "learning_rate=0.001"])
     assert exit_info.value.code == 2
     assert "other settings" in capsys.readouterr().err
+
+
+def test_report_of_plain_run_folders_and_of_two_profiles_keeps_them_apart(tiny_sweep, tmp_path):
+    import yaml
+
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_sweep / "runs", runs)  # plain run folders, no sweep.yaml
+    other = runs / "mappo_dr_p0.5_s0"
+    cfg = yaml.safe_load((other / "config.yaml").read_text())
+    cfg["profile"] = "authors"
+    (other / "config.yaml").write_text(yaml.safe_dump(cfg))
+    index = build_report([runs], tmp_path / "report", reps=50, window=1)
+    assert "[authors](authors/report.md)" in index.read_text()
+    paper = pd.read_csv(tmp_path / "report" / "paper" / "tables.csv")
+    authors = pd.read_csv(tmp_path / "report" / "authors" / "tables.csv")
+    assert len(paper) == 3 * 4 and len(authors) == 1 * 4  # never merged into one cell

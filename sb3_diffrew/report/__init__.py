@@ -2,10 +2,10 @@
 
     python -m sb3_diffrew.report sweeps/<name> [more sweeps, runs/ or run folders] [--out DIR]
 
-Writes ``report.md`` with, beside it, ``fig3_return.png``, ``fig3_success.png``,
-``fig3_collisions.png`` and the tables as CSV (``tables.csv``, ``improvement.csv``,
-``convergence.csv``, ``claims.csv``, ``missing.csv``). Partial sweeps work: missing cells are
-listed and shown as missing.
+Writes (one per profile, when runs of several are given) ``report.md`` with, beside it,
+``fig3_return.png``, ``fig3_success.png``, ``fig3_collisions.png`` and the tables as CSV
+(``tables.csv``, ``improvement.csv``, ``convergence.csv``, ``claims.csv``, ``missing.csv``).
+Partial sweeps work: missing cells are listed and shown as missing.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .claims import judge_claims
-from .collect import Collected, collect
+from .collect import Collected, collect, run_profiles
 from .figures import figure
 from .markdown import render
 from .stats import cell_table, convergence_episodes, improvement_table
@@ -22,8 +22,20 @@ __all__ = ["build_report", "collect"]
 
 
 def build_report(paths: list[Path], out: Path, reps: int = 2000, window: int = 50) -> Path:
-    """Everything above, into ``out``; returns the path of ``report.md``."""
-    data: Collected = collect(paths)
+    """Everything above, into ``out``; returns the path of ``report.md``. Runs of several
+    profiles give one report per profile in ``out/<profile>/`` and an index in ``out``."""
+    profiles = run_profiles(paths) or ["paper"]
+    if len(profiles) == 1:
+        return _build(collect(paths, profiles[0]), paths, out, reps, window)
+    out.mkdir(parents=True, exist_ok=True)
+    links = [f"- [{p}]({p}/report.md)" for p in profiles
+             if _build(collect(paths, p), paths, out / p, reps, window)]
+    index = out / "report.md"
+    index.write_text("# Reports, one per profile\n\n" + "\n".join(links) + "\n")
+    return index
+
+
+def _build(data: Collected, paths: list[Path], out: Path, reps: int, window: int) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     cells = cell_table(data, reps)
     improvement = improvement_table(data, reps)

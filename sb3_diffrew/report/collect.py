@@ -27,6 +27,7 @@ class Collected:
     grid: pd.DataFrame  # algo, penetration, reward, seed: every cell expected
     runs: list[Path] = field(default_factory=list)
     protocol: set[tuple[int, int]] = field(default_factory=set)  # (trials, episodes) seen
+    profile: str = "paper"
 
     def missing(self) -> pd.DataFrame:
         """Expected cells (with seed) that have no evaluation."""
@@ -54,16 +55,33 @@ def find_run_folders(paths: list[Path]) -> tuple[list[Path], list[dict]]:
     return runs, specs
 
 
-def collect(paths: list[Path]) -> Collected:
+def run_profiles(paths: list[Path]) -> list[str]:
+    """The profiles (``paper``, ``authors``) of the runs under ``paths``."""
+    found = set()
+    for run in find_run_folders(paths)[0]:
+        try:
+            found.add(load_config(run).profile)
+        except (ValueError, FileNotFoundError):
+            continue
+    return sorted(found)
+
+
+def collect(paths: list[Path], profile: str | None = None) -> Collected:
+    """The runs under ``paths`` (of ``profile`` only, if given: runs of two profiles are two
+    experiments, never one cell)."""
     runs, specs = find_run_folders(paths)
     if not runs:
         raise FileNotFoundError(f"no run folder (with {CONFIG_FILE}) found in {[str(p) for p in paths]}")
+    if profile is not None:
+        specs = [s for s in specs if s.get("profile", "paper") == profile]
     trial_frames, curves, seen, protocol = [], {}, {}, set()
     for run in runs:
         try:
             cfg = load_config(run)
         except (ValueError, FileNotFoundError) as err:
             print(f"warning: skipped {run}: {err}", file=sys.stderr)
+            continue
+        if profile is not None and cfg.profile != profile:
             continue
         key = (cfg.algo, float(cfg.env["penetration"]), cfg.reward, int(cfg.seed))
         if key in seen:  # the same cell twice (runs/* holds repeats): the newer one counts
@@ -81,7 +99,8 @@ def collect(paths: list[Path]) -> Collected:
             trial_frames.append(frame[[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"]])
     trials = pd.concat(trial_frames, ignore_index=True) if trial_frames else \
         pd.DataFrame(columns=[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"])
-    return Collected(trials, curves, expected_grid(specs, list(seen)), runs, protocol)
+    return Collected(trials, curves, expected_grid(specs, list(seen)), list(seen.values()), protocol,
+                     profile or "paper")
 
 
 def expected_grid(specs: list[dict], keys: list[tuple[str, float, str, int]]) -> pd.DataFrame:

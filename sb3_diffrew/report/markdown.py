@@ -50,8 +50,9 @@ def render(data: Collected, cells: pd.DataFrame, improvement: pd.DataFrame, clai
            missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], reps: int,
            window: int) -> str:
     protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
-    out = [f"# Report: {', '.join(str(p) for p in paths)}", "",
-           f"{len(data.runs)} run folders; {data.trials['run'].nunique() if len(data.trials) else 0} "
+    out = [f"# Report: {', '.join(str(p) for p in paths)} (profile {data.profile})", "",
+           f"{len(data.runs)} run folders of profile `{data.profile}`; "
+           f"{data.trials['run'].nunique() if len(data.trials) else 0} "
            f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation.",
            "", "Each cell: **ours, mean ± std over seeds x trials** (the paper's statistic); the "
            "interquartile mean with a 95 % stratified-bootstrap confidence interval over seeds "
