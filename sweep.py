@@ -3,6 +3,7 @@
     python sweep.py --dry-run                                   # the 108 cells and the CPU plan
     python sweep.py --episodes 20 --eval-episodes 5 --name smoke
     python sweep.py --algos mappo --rewards dr gr --seeds 0 1 2 --episodes 2000 --name mappo
+    python sweep.py --profile authors --name authors            # the setting of the authors' code
     python sweep.py --address auto --name paper                 # on a running Ray cluster
 
 Each cell is a ``train.py`` run (a plain run folder under ``sweeps/<name>/runs/``) followed by
