@@ -102,7 +102,8 @@ class EpisodeLogger(BaseCallback):
         env_steps_per_s = self._rate
         row = {"episode": self.episodes, "timesteps": steps, "time_s": now - self._start,
                "team_return": s["team_return"], "occupied_share": s["occupied_share"],
-               "unseated_share": s["unseated_share"], "sumo_restarts": s["sumo_restarts"],
+               "unseated_share": s["unseated_share"],
+               "uncontrolled_share": s.get("uncontrolled_share", 0.0), "sumo_restarts": s["sumo_restarts"],
                "env_steps_per_s": env_steps_per_s}
         row.update({f"reward_{k}": v for k, v in s["components"].items()})
         row.update({k: s["metrics"][k] for k in (*METRIC_NAMES, "collisions")})
@@ -114,6 +115,7 @@ class EpisodeLogger(BaseCallback):
             w.add_scalar(f"charts/reward/{name}", value, ep)
         w.add_scalar("charts/occupied_share", s["occupied_share"], ep)
         w.add_scalar("charts/unseated_share", s["unseated_share"], ep)
+        w.add_scalar("charts/uncontrolled_share", s.get("uncontrolled_share", 0.0), ep)
         w.add_scalar("charts/sumo_restarts", s["sumo_restarts"], ep)
         w.add_scalar("charts/env_steps_per_s", env_steps_per_s, ep)
         for name in (*METRIC_NAMES, "collisions"):

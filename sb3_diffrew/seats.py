@@ -100,6 +100,8 @@ class SeatedHighway:
         self._return = 0.0
         self._components: dict[str, float] = defaultdict(float)
         self._seated_steps = self._unseated_steps = self._steps = 0
+        stats = self.base.stats
+        self._inserted_at_start = (stats.get("cav_inserted", 0), stats.get("cav_uncontrolled", 0))
 
     # --- the two calls ------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None) -> SeatStep:
@@ -221,9 +223,17 @@ class SeatedHighway:
                    "occupied_share": self._seated_steps / max(1, self._steps * self.n_seats),
                    "unseated_share": self._unseated_steps / cav_steps if cav_steps else 0.0,
                    "sumo_restarts": int(self.base.stats.get("sumo_restarts", 0)),
+                   # CAVs that entered this episode and found no slot (SUMO drove them)
+                   "uncontrolled_share": self._uncontrolled_share(),
                    "components": dict(self._components), "metrics": self._metrics.summary(),
                    "raw_metrics": self._metrics.raw()}
         return summary
+
+    def _uncontrolled_share(self) -> float:
+        inserted0, uncontrolled0 = self._inserted_at_start
+        inserted = self.base.stats.get("cav_inserted", 0) - inserted0
+        uncontrolled = self.base.stats.get("cav_uncontrolled", 0) - uncontrolled0
+        return uncontrolled / inserted if inserted > 0 else 0.0
 
     def close(self) -> None:
         self.env.close()

@@ -125,3 +125,16 @@ def test_sumo_restart_on_the_last_step_of_an_episode_frees_the_lost_vehicles_sea
         env.step(np.full(env.n_seats, 4))  # the new simulation goes on
     finally:
         env.close()
+
+
+def test_cavs_without_a_slot_are_counted_in_the_episode_summary():
+    env = SeatedHighway(HighwayConfig(penetration=1.0, n_slots=2, episode_steps=60, flow_per_lane=600.0),
+                        "dr", n_seats=2)
+    try:
+        env.reset(seed=0)
+        summary = None
+        while summary is None:
+            summary = env.step(np.full(env.n_seats, 4)).summary
+        assert 0.0 < summary["uncontrolled_share"] <= 1.0
+    finally:
+        env.close()
