@@ -62,7 +62,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                         "more fight the env workers)")
     p.add_argument("--n-seats", type=int, default=None,
                    help="learner seats per env copy (rows the learner computes on; see README; "
-                        "default: 8 up to 50 %% penetration, 16 above; authors profile: 16)")
+                        "default: 8 up to 50 %% penetration, 20 above; authors profile: 25)")
     p.add_argument("--run-dir", type=Path, default=Path("runs"), help="folder of run folders")
     p.add_argument("--run-name", default=None,
                    help="run folder name (default: <algo>_<reward>_p<pen>_s<seed>_<time>)")

@@ -34,7 +34,7 @@ Profiles
     (``envs/highway/profiles.py``); keywords override the profile.
 
 Agents
-    ``possible_agents`` = ``cav_0`` ... ``cav_{K-1}`` (K = ``n_slots``, default 16), fixed
+    ``possible_agents`` = ``cav_0`` ... ``cav_{K-1}`` (K = ``n_slots``, default 25), fixed
     slots. A CAV entering the road takes the lowest free slot not yet used in the current
     episode and keeps it while it is on the road, across episode boundaries too. ``agents``
     holds the slots with a CAV on the road now. A CAV without a free slot is driven by SUMO

@@ -63,12 +63,12 @@ def check_n_seats(n_seats: int, env_config: HighwayConfig) -> None:
 
 
 def default_n_seats(env_config: HighwayConfig) -> int:
-    """Seats when none are asked for. Measured with CAVs entering at 5 m/s and every CAV
-    keeping speed and lane (the worst case, `benchmarks/seat_capacity.py`): 8 seats leave
-    2.5 / 9.7 / 21 / 29 % of decisions unseated at 25 / 50 / 75 / 100 % penetration, 16 seats
-    none; a learning MAPPO run at 50 % with 8 seats left 0.003 %. So 8 up to 50 %, 16 above
-    (at most the env's slots)."""
-    return min(8 if env_config.penetration <= 0.5 else 16, env_config.n_slots)
+    """Seats when none are asked for. Measured with 25 slots, CAVs entering at 5 m/s and every
+    CAV keeping speed and lane (the worst case, `benchmarks/seat_capacity.py`): 8 seats leave
+    2.5 / 10.3 / 27.4 / 42.4 % of decisions unseated at 25 / 50 / 75 / 100 % penetration, 20
+    seats 0 / 0 / 0.004 / 0.2 %; a learning MAPPO run at 50 % with 8 seats left 0.003 %. So 8
+    up to 50 %, 20 above (at most the env's slots)."""
+    return min(8 if env_config.penetration <= 0.5 else 20, env_config.n_slots)
 
 
 def seat_state_dim(env_config: HighwayConfig, n_seats: int) -> int:

@@ -216,7 +216,7 @@ def test_authors_profile_resolves_into_config_and_flags_override_it(tmp_path):
                        str(tmp_path), "--run-name", "a", "--flow-per-lane", "200",
                        "--set", "reward.dr_headway=12", "--no-progress"]) == 0
     cfg = yaml.safe_load((tmp_path / "a" / "config.yaml").read_text())
-    assert cfg["profile"] == "authors" and cfg["n_seats"] == 16
+    assert cfg["profile"] == "authors" and cfg["n_seats"] == 25
     assert cfg["env"]["depart_speed"] == 5.0 and cfg["env"]["inflow"] == "periodic"
     assert cfg["env"]["flow_per_lane"] == 200.0  # the flag beats the profile's 340
     assert cfg["reward_config"]["dr_safety"] == "headway" and cfg["reward_config"]["dr_headway"] == 12.0
@@ -340,7 +340,7 @@ def test_position_seat_order_sorts_the_seats_by_position_every_step():
         env.close()
 
 
-@pytest.mark.parametrize("penetration, seats", [(0.25, 8), (0.5, 8), (0.75, 16), (1.0, 16)])
+@pytest.mark.parametrize("penetration, seats", [(0.25, 8), (0.5, 8), (0.75, 20), (1.0, 20)])
 def test_default_seats_follow_the_penetration(penetration, seats):
     import train
 

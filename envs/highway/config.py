@@ -60,8 +60,10 @@ class HighwayConfig:
     """Decisions per episode (18 s); every live slot is truncated at the last one."""
     warmup_steps: int = 200
     """Steps simulated after (re)starting SUMO, before the first episode, to fill the road."""
-    n_slots: int = 16
-    """K, the number of CAV slots (``possible_agents``); see the README for how it was chosen."""
+    n_slots: int = 25
+    """K, the number of CAV slots (``possible_agents``). Paper silent; from the authors' code:
+    25. With CAVs entering at 5 m/s, 16 left 0.6 / 8.9 / 22 % of CAVs without a slot at
+    50 / 75 / 100 % penetration (every CAV keeping speed and lane), 25 leaves 0 / 0.8 / 1.9 %."""
     max_neighbours: int = 8
     """N_max, rows of the neighbour matrix (Eq. 2), nearest first."""
     obs_range: float = 100.0
