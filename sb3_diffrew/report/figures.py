@@ -24,6 +24,7 @@ COLOURS = {"gr": "tab:blue", "cr": "tab:orange", "dr": "tab:green"}
 LABELS = {"team_return": "team return", "success_rate": "success rate (%)",
           "collisions_per_cav": "collisions per CAV"}
 MAX_POINTS = 400  # log-spaced episodes drawn per curve
+BOUNDS = {"success_rate": (0.0, 100.0), "collisions_per_cav": (0.0, np.inf)}
 
 
 def band(curves: list[pd.Series]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -43,6 +44,8 @@ def _draw(ax, data: Collected, algo: str, pen: float, reward: str, column: str, 
     if not curves:
         return False
     x, mean, lo, hi = band(curves)
+    low, high = BOUNDS.get(column, (-np.inf, np.inf))  # a band never leaves the metric's range
+    lo, hi = np.clip(lo, low, high), np.clip(hi, low, high)
     ax.plot(x, mean, color=COLOURS.get(reward), label=f"{reward.upper()} ({len(curves)} seeds)")
     ax.fill_between(x, lo, hi, color=COLOURS.get(reward), alpha=0.2, linewidth=0)
     return True
