@@ -88,6 +88,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("learning_curve"))
     args, extra = parser.parse_known_args()
     extra = [a for a in extra if a != "--"]
+    # Before the first run, not after the last: a missing folder once cost 15 minutes of runs.
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for reward in args.rewards:
