@@ -400,11 +400,7 @@ class HighwayEnv(ParallelEnv):
                 self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]
                 self._standing[k] = self._standing[k] + cfg.step_length if res[VAR_SPEED] < 0.1 else 0.0
                 if self._standing[k] > cfg.stall_time:
-                    # SUMO 1.28 keeps the subscription of a vehicle removed by TraCI and fails
-                    # the next simulationStep with "Vehicle ... is not known": drop it first.
-                    veh.unsubscribe(vid)
-                    veh.remove(vid)
-                    self._vinfo.pop(vid, None)
+                    self._remove(vid)
                     self.stats["stalled"] += 1
                     exits[k] = "stalled"
         if cfg.jam_removal_cavs and len(self._live) - len(exits) > cfg.jam_removal_cavs:
@@ -413,6 +409,13 @@ class HighwayEnv(ParallelEnv):
             self.stats[f"cav_{outcome}"] += 1
             self._release(k)
         return exits, len(colliding)
+
+    def _remove(self, vid: str) -> None:
+        # SUMO 1.28 keeps the subscription of a vehicle removed by TraCI and fails the next
+        # simulationStep with "Vehicle ... is not known": drop the subscription first.
+        self._sumo.vehicle.unsubscribe(vid)
+        self._sumo.vehicle.remove(vid)
+        self._vinfo.pop(vid, None)
 
     def _hand_back(self, vid: str) -> None:
         veh = self._sumo.vehicle
@@ -423,16 +426,13 @@ class HighwayEnv(ParallelEnv):
     def _remove_jam(self, results: dict, exits: dict[int, str]) -> None:
         """The authors' jam clearing: every vehicle on the road slower than
         ``jam_removal_speed`` is removed; a CAV in a slot ends as ``stalled``."""
-        veh = self._sumo.vehicle
         for vid, res in results.items():
             if res[VAR_ROAD_ID] != ROAD or res[VAR_SPEED] >= self.config.jam_removal_speed:
                 continue
             k = self._vid_slot.get(vid)
             if k is not None and k in exits:
                 continue
-            veh.unsubscribe(vid)  # see the stall removal above
-            veh.remove(vid)
-            self._vinfo.pop(vid, None)
+            self._remove(vid)
             self.stats["jam_removed"] += 1
             if k is not None:
                 exits[k] = "stalled"

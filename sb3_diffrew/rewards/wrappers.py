@@ -185,11 +185,11 @@ class DifferentiatedReward(TeamRewardWrapper):
             record["x_prev"], record["lane_prev"], record["v"], record["lane_change"], lo, hi,
             c.dr_road_length or self._road_length, c.dr_sigma, c.dr_zeta,
         )
-        road_v = np.asarray(record["road_v"], dtype=float)
+        road_v = record["road_v"]
         norm = c.dr_flow_norm or self._speed_limit
         r_flow = (float(np.sum(road_v)) if c.dr_flow == "sum" else
                   float(np.mean(road_v)) if len(road_v) else 0.0) / norm
-        arrived = self._arrivals(record, lo, hi)
+        arrived = self._arrivals(record)
         self._own = w1 * r_a + w2 * r_p + c.dr_arrival * arrived  # each CAV's own terms
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         return {
@@ -201,7 +201,7 @@ class DifferentiatedReward(TeamRewardWrapper):
             "arrival": c.dr_arrival * float(np.sum(arrived) if c.dr_team else np.mean(arrived)),
         }
 
-    def _arrivals(self, record: dict[str, Any], lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
         """Per CAV: 1 where the arrival reward pays this step."""
         c = self.reward_config
         if c.dr_arrival_mode == "once":
@@ -209,8 +209,7 @@ class DifferentiatedReward(TeamRewardWrapper):
         if c.dr_arrival_mode == "none":
             return np.zeros(len(record["exit"]))
         in_zone = self._road_length - record["x"] < c.dr_arrival_zone
-        in_target = (record["lane"] >= lo) & (record["lane"] <= hi)
-        return (in_zone & in_target & (record["v"] > c.dr_arrival_min_speed)).astype(float)
+        return (in_zone & record["in_target"] & (record["v"] > c.dr_arrival_min_speed)).astype(float)
 
     def _safety(self, record: dict[str, Any]) -> float:
         mode = self.reward_config.dr_safety
