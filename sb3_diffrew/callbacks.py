@@ -22,10 +22,9 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from tqdm import tqdm
 
-from .algos import save_model_file, save_replay_file
 from .centering import VecRewardCentering
 from .metrics import METRIC_NAMES
-from .persistence import REPLAY_FILE
+from .persistence import REPLAY_FILE, save_model, save_replay
 from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
 
 TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"))
@@ -155,10 +154,10 @@ class CheckpointSaver(BaseCallback):
     buffer."""
 
     def __init__(self, run_dir: Path, every: int, logger_cb: EpisodeLogger, centering=None,
-                 scaling=None, save_replay: bool = False) -> None:
+                 scaling=None, keep_replay: bool = False) -> None:
         super().__init__()
         self.run_dir, self.every, self.episode_log = Path(run_dir), every, logger_cb
-        self.centering, self.scaling, self.save_replay = centering, scaling, save_replay
+        self.centering, self.scaling, self.keep_replay = centering, scaling, keep_replay
         self._last = logger_cb.episodes
 
     def _on_step(self) -> bool:
@@ -170,14 +169,14 @@ class CheckpointSaver(BaseCallback):
         self._last = episodes
         path = checkpoint_path(self.run_dir, episodes)
         path.parent.mkdir(parents=True, exist_ok=True)
-        if self.save_replay:  # before the model: a checkpoint never points at an older buffer
-            save_replay_file(self.model, self.run_dir / REPLAY_FILE)
+        if self.keep_replay:  # before the model: a checkpoint never points at an older buffer
+            save_replay(self.model.replay_buffer, self.run_dir / REPLAY_FILE)
         self.save_as(path, episodes)
         return path
 
     def save_as(self, path: Path, episodes: int) -> None:
         """The model at ``path`` (atomic), then its ``.json``: episodes, reward state, steps."""
-        save_model_file(self.model, path)
+        save_model(self.model, path)
         state = self.centering.get_reward_state() if self.centering is not None else {}
         scaling = self.scaling.get_reward_state() if self.scaling is not None else {}
         save_sidecar(path, {"episodes": episodes, "reward_state": state, "return_scaling": scaling,

@@ -53,9 +53,6 @@ def load_checked_model(cfg: RunConfig, path: Path, venv):
                                 cfg.seed, "cpu")
     except UnsafeOrUnreadableModel as err:
         raise CheckpointError(f"cannot load {cfg.algo} checkpoint {path}: {err}") from err
-    trained = getattr(model, "n_slots", venv.n_seats)  # QMIX's mixer is sized by the seats
-    if trained != venv.n_seats:
-        raise CheckpointError(f"{path} was trained with n_seats={trained}, the env has {venv.n_seats}")
     return model
 
 

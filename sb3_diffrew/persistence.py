@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -76,8 +77,13 @@ def read_metadata(path: Path) -> dict[str, str]:
         raise UnsafeOrUnreadableModel(f"{path} is not a readable model file: {err}") from err
 
 
-def save_sb3_model(model, path: Path, algo: str) -> None:
-    """An SB3 algorithm (MAPPO, MADQN) as one safetensors file."""
+def save_model(model, path: Path) -> None:
+    """Any of the three algorithms (MAPPO, MADQN, QMIX, all SB3 algorithms) as one safetensors
+    file: the policy's tensors (QMIX's holds the agent, the mixer and their targets), the
+    optimiser and the counters."""
+    from .algos import algo_name
+
+    algo = algo_name(model)
     tensors = {f"policy.{k}": v.detach().cpu().contiguous() for k, v in model.policy.state_dict().items()}
     optim, groups = optimizer_tensors(model.policy.optimizer, "optim")
     tensors.update(optim)
@@ -89,16 +95,16 @@ def save_sb3_model(model, path: Path, algo: str) -> None:
     atomic_save_file(tensors, path, meta)
 
 
-def check_sb3_metadata(meta: dict[str, str], path: Path, algo: str) -> None:
+def check_metadata(meta: dict[str, str], path: Path, algo: str) -> None:
     if meta.get("format") != FORMAT or meta.get("algo") != algo:
         raise UnsafeOrUnreadableModel(
             f"{path} is not an sb3-diffrew {algo} model (format {meta.get('format')!r}, "
             f"algo {meta.get('algo')!r})")
 
 
-def load_sb3_model(model, path: Path, meta: dict[str, str]) -> None:
+def load_model(model, path: Path, meta: dict[str, str]) -> None:
     """Fill a freshly built ``model`` with the weights, optimiser and counters at ``path``
-    (``meta``: its checked metadata, :func:`read_metadata` and :func:`check_sb3_metadata`)."""
+    (``meta``: its checked metadata, :func:`read_metadata` and :func:`check_metadata`)."""
     obs_dim = int(meta["obs_dim"])
     if (obs_dim,) != tuple(model.observation_space.shape):
         raise UnsafeOrUnreadableModel(
@@ -110,36 +116,25 @@ def load_sb3_model(model, path: Path, meta: dict[str, str]) -> None:
     try:
         model.policy.load_state_dict(policy)
     except RuntimeError as err:
-        raise UnsafeOrUnreadableModel(f"{path}: the weights do not fit the network: {err}") from err
+        raise UnsafeOrUnreadableModel(
+            f"{path}: the weights do not fit the network (trained with other n_seats or "
+            f"hyperparameters?): {err}") from err
     load_optimizer(model.policy.optimizer, tensors, "optim", meta["optim_groups"])
     for name, value in json.loads(meta["counters"]).items():
         setattr(model, name, value)
 
 
 def save_replay(buffer, path: Path) -> None:
-    """MADQN's replay buffer as ``.npz`` arrays (no pickle)."""
-    arrays = {name: getattr(buffer, name) for name in REPLAY_ARRAYS}
+    """A replay buffer (MADQN's transitions, QMIX's episodes) as ``.npz`` arrays of its
+    ``state_dict()`` (no pickle), through a temporary file."""
     tmp = Path(path).with_name(Path(path).stem + ".tmp.npz")
-    np.savez(tmp, pos=np.array(buffer.pos), full=np.array(buffer.full), **arrays)
+    np.savez(tmp, **buffer.state_dict())
     os.replace(tmp, path)
 
 
 def load_replay(buffer, path: Path) -> None:
     try:
         with np.load(Path(path), allow_pickle=False) as data:
-            for name in REPLAY_ARRAYS:
-                if data[name].shape != getattr(buffer, name).shape:
-                    raise UnsafeOrUnreadableModel(
-                        f"{path}: {name} has shape {data[name].shape}, the buffer "
-                        f"{getattr(buffer, name).shape}")
-                setattr(buffer, name, data[name].copy())
-            buffer.pos, buffer.full = int(data["pos"]), bool(data["full"])
-    except (OSError, KeyError, ValueError) as err:
-        if isinstance(err, UnsafeOrUnreadableModel):
-            raise
+            buffer.load_state_dict({name: data[name] for name in data.files})
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
         raise UnsafeOrUnreadableModel(f"{path} is not a readable replay buffer: {err}") from err
-
-
-REPLAY_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts",
-                 "next_action_masks")
-

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import signal
 import warnings
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +83,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, hp), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
-                                save_replay=cfg.algo == "madqn" or save_replay)
+                                keep_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
                                     episode_log, saver)
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
@@ -141,20 +140,17 @@ def _resume_model(cfg: RunConfig, hp: dict[str, Any], run_dir: Path, venv, devic
             warnings.warn(f"skipping checkpoint {ckpt.name}: {err}", RuntimeWarning, stacklevel=2)
             continue
         print(f"resuming from {ckpt}")
-        _load_replay(cfg.algo, model, run_dir / REPLAY_FILE)
+        _load_replay(model, run_dir / REPLAY_FILE)
         return model, side
     raise UnsafeOrUnreadableModel(f"no readable checkpoint in {run_dir / 'checkpoints'}")
 
 
-def _load_replay(algo: str, model, path: Path) -> None:
-    if algo not in ("madqn", "qmix") or not path.exists():
+def _load_replay(model, path: Path) -> None:
+    if getattr(model, "replay_buffer", None) is None or not path.exists():  # MAPPO has none
         return
     try:
-        if algo == "qmix":
-            model.load_replay_buffer(path)
-        else:
-            load_replay(model.replay_buffer, path)
-    except (UnsafeOrUnreadableModel, ValueError, OSError, KeyError, zipfile.BadZipFile) as err:
+        load_replay(model.replay_buffer, path)
+    except UnsafeOrUnreadableModel as err:
         raise UnsafeOrUnreadableModel(
             f"{path} cannot be used ({err}); it was not loaded. Move it away to resume with an "
             "empty replay buffer") from err

@@ -263,9 +263,9 @@ def real_qmix_batch():
 
     venv = make_vec_env(HighwayConfig(episode_steps=20, penetration=1.0), "dr", n_seats=4,
                         with_state=True, in_process=True)
-    model = QMIX(venv, seed=0, batch_size=2, learning_starts_episodes=100, buffer_size=4)
+    model = QMIX("QMIXPolicy", venv, seed=0, batch_size=2, learning_starts_episodes=100, buffer_size=4)
     model.learn(total_timesteps=3 * 20 * 4)
-    sample = model.buffer.sample(2, np.random.default_rng(0))
+    sample = model.replay_buffer.sample(2)
     venv.close()
     return model, {k: th.as_tensor(v) for k, v in sample.items()}
 
@@ -273,11 +273,8 @@ def real_qmix_batch():
 def qmix_like(model, **options):
     from sb3_diffrew.qmix import QMIX
 
-    other = QMIX(None, dims=model.dims, seed=0, buffer_size=4, **options)
-    other.agent.load_state_dict(model.agent.state_dict(), strict=False)
-    other.mixer.load_state_dict(model.mixer.state_dict())
-    other.target_agent.load_state_dict(model.target_agent.state_dict(), strict=False)
-    other.target_mixer.load_state_dict(model.target_mixer.state_dict())
+    other = QMIX("QMIXPolicy", None, dims=model.dims, seed=0, buffer_size=4, **options)
+    other.policy.load_state_dict(model.policy.state_dict(), strict=False)
     return other
 
 
@@ -309,14 +306,14 @@ def test_local_q_l1_adds_a_local_head_pulled_towards_zero(real_qmix_batch):
 
     model, batch = real_qmix_batch
     with_head = qmix_like(model, local_q_l1=0.1)
-    assert with_head.agent.local is not None and model.agent.local is None
+    assert with_head.policy.agent.local is not None and model.policy.agent.local is None
     with th.no_grad():
-        for agent in (with_head.agent, with_head.target_agent):
+        for agent in (with_head.policy.agent, with_head.policy.target_agent):
             agent.local.weight.zero_()
             agent.local.bias.zero_()
     assert with_head.loss(batch).item() == pytest.approx(model.loss(batch).item())  # zero head: no term
     with th.no_grad():
-        with_head.agent.local.bias.fill_(10.0)  # |local| = 10 on every action
+        with_head.policy.agent.local.bias.fill_(10.0)  # |local| = 10 on every action
     full = with_head.loss(batch).item()
     with_head.local_q_l1 = 0.0  # the same Q-values without the L1 term
     assert full - with_head.loss(batch).item() == pytest.approx(0.1 * 10.0, abs=0.01)

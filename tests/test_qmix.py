@@ -9,6 +9,8 @@ import torch as th
 from matrix_game import greedy_return, make_vec
 from safetensors.torch import load_file
 
+from sb3_diffrew.algos import default_hyperparams, load_model_file
+from sb3_diffrew.persistence import UnsafeOrUnreadableModel, save_model
 from sb3_diffrew.qmix import QMIX, QMixer
 
 K, D, S, A = 4, 6, 10, 9
@@ -39,9 +41,8 @@ def synthetic_batch(seed: int = 0, b: int = 3, t: int = 5) -> dict[str, th.Tenso
 
 
 def small_qmix(**kwargs) -> QMIX:
-    dims = {"n_slots": K, "n_copies": 1, "obs_dim": D, "n_actions": A, "state_dim": S,
-            "episode_limit": 5}
-    return QMIX(None, dims=dims, seed=0, buffer_size=4, **kwargs)
+    dims = {"n_seats": K, "obs_dim": D, "n_actions": A, "state_dim": S, "episode_steps": 5}
+    return QMIX("QMIXPolicy", None, dims=dims, seed=0, buffer_size=4, **kwargs)
 
 
 def test_empty_slot_observations_change_neither_q_tot_nor_the_loss():
@@ -70,8 +71,8 @@ def test_target_max_never_picks_an_unavailable_action(double_q):
     batch = synthetic_batch(seed=1)
     base = model.loss(batch).item()
     with th.no_grad():  # make the illegal action 0 look best to both networks
-        model.agent.fc2.bias[0] += 1e4
-        model.target_agent.fc2.bias[0] += 1e4
+        model.policy.agent.fc2.bias[0] += 1e4
+        model.policy.target_agent.fc2.bias[0] += 1e4
     assert model.loss(batch).item() == pytest.approx(base, rel=1e-5)
 
 
@@ -90,7 +91,7 @@ def test_masked_actions_are_never_selected_greedy_or_exploring():
 
 def test_qmix_solves_the_two_step_matrix_game():
     venv = make_vec(copies=4)
-    model = QMIX(venv, seed=1, learning_rate=5e-3, gamma=0.99, batch_size=32, buffer_size=500,
+    model = QMIX("QMIXPolicy", venv, seed=1, learning_rate=5e-3, gamma=0.99, batch_size=32, buffer_size=500,
                  learning_starts_episodes=32, target_update_episodes=20,
                  epsilon_anneal_episodes=800, epsilon_finish=0.05, hidden_dim=32,
                  mixer_embed_dim=16, hypernet_dim=32, optimizer="adam")
@@ -98,32 +99,48 @@ def test_qmix_solves_the_two_step_matrix_game():
     assert greedy_return(model) == 8.0
 
 
+def load_qmix(path, venv, **hp):
+    return load_model_file("qmix", path, venv, {**default_hyperparams("qmix"), **hp},
+                           venv.episode_steps, venv.n_seats, seed=0, device="cpu")
+
+
 def test_save_load_predict_gives_the_same_actions(tmp_path):
-    model = small_qmix()
+    venv = make_vec(copies=1)
+    model = QMIX("QMIXPolicy", venv, seed=0, buffer_size=4)
     path = tmp_path / "qmix.safetensors"
-    model.save(path)
+    save_model(model, path)
     weights = load_file(str(path))  # plain tensors, no pickled code
-    assert "agent.fc1.weight" in weights and "mixer.hyper_w1.0.weight" in weights
-    loaded = QMIX.load(path)
+    assert "policy.agent.fc1.weight" in weights and "policy.mixer.hyper_w1.0.weight" in weights
+    assert "policy.target_mixer.hyper_w1.0.weight" in weights
+    loaded = load_qmix(path, venv, buffer_size=4)
     rng = np.random.default_rng(0)
     s1 = s2 = None
     for _ in range(20):
-        obs = rng.normal(size=(K, D))
+        obs = rng.normal(size=(venv.n_seats, 3))
         a1, s1 = model.predict(obs, state=s1)
         a2, s2 = loaded.predict(obs, state=s2)
         assert (a1 == a2).all()
 
 
 def test_loading_a_file_of_another_shape_fails_clearly(tmp_path):
+    venv = make_vec(copies=1)
     path = tmp_path / "q.safetensors"
-    small_qmix(hidden_dim=32).save(path)
+    save_model(QMIX("QMIXPolicy", venv, seed=0, hidden_dim=32, buffer_size=4), path)
     other = tmp_path / "other.safetensors"
     other.write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="not a readable QMIX checkpoint"):
-        QMIX.load(other)
-    model = QMIX.load(path)
-    with pytest.raises(ValueError, match="n_slots"):
-        model.set_env(make_vec(copies=1))
+    with pytest.raises(UnsafeOrUnreadableModel, match="not a readable model file"):
+        load_qmix(other, venv)
+    with pytest.raises(UnsafeOrUnreadableModel, match="do not fit the network"):
+        load_qmix(path, venv)  # hidden_dim 64, the file 32
+    model = load_qmix(path, venv, hidden_dim=32, buffer_size=4)
+    with pytest.raises(ValueError, match="n_seats"):
+        model.set_env(small_env_with_seats(4))
+
+
+def small_env_with_seats(n_seats: int):
+    venv = make_vec(copies=2)
+    venv.n_seats = n_seats  # four rows read as one team of four seats
+    return venv
 
 
 def test_td_lambda_one_gives_the_bootstrapped_monte_carlo_return():
@@ -140,10 +157,10 @@ def test_td_lambda_one_gives_the_bootstrapped_monte_carlo_return():
 def test_same_seed_gives_the_same_learning_curve_on_cpu():
     def losses(seed):
         venv = make_vec(copies=2)
-        model = QMIX(venv, seed=seed, batch_size=8, learning_starts_episodes=8, buffer_size=50,
-                     hidden_dim=16, mixer_embed_dim=8, hypernet_dim=16)
+        model = QMIX("QMIXPolicy", venv, seed=seed, batch_size=8, learning_starts_episodes=8,
+                     buffer_size=50, hidden_dim=16, mixer_embed_dim=8, hypernet_dim=16)
         model.learn(total_timesteps=2 * 2 * 60)
-        return [p.detach().clone() for p in model.params]
+        return [p.detach().clone() for p in model.policy.learned_parameters()]
 
     a, b, c = losses(3), losses(3), losses(4)
     assert all(th.equal(x, y) for x, y in zip(a, b))
@@ -151,8 +168,8 @@ def test_same_seed_gives_the_same_learning_curve_on_cpu():
 
 
 def test_learn_shows_sb3s_progress_bar_when_asked(capsys):
-    model = QMIX(make_vec(copies=1), seed=0, batch_size=2, learning_starts_episodes=2,
+    model = QMIX("QMIXPolicy", make_vec(copies=1), seed=0, batch_size=2, learning_starts_episodes=2,
                  buffer_size=8, hidden_dim=8, mixer_embed_dim=4, hypernet_dim=8)
     model.learn(total_timesteps=2 * 2 * 6, progress_bar=True)
-    assert model.episodes == 6
+    assert model._episode_num == 6 and model._n_updates > 0
     assert "24/24" in capsys.readouterr().out

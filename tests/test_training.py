@@ -142,16 +142,23 @@ def test_mappo_with_central_critic_trains_and_evaluates(tmp_path):
 
 
 def test_qmix_resume_restores_counters_optimiser_and_replay(tmp_path):
-    from sb3_diffrew.qmix import QMIX
+    from safetensors.torch import load_file
+
+    from sb3_diffrew.persistence import read_metadata
+
+    def counters(path):
+        return json.loads(read_metadata(path)["counters"])
 
     run = run_train(tmp_path, "qmix", "dr", episodes=3, extra=["--save-replay"])
     assert (run / "replay_buffer.npz").exists()
-    saved = QMIX.load(sorted((run / "checkpoints").glob("ep_*.safetensors"))[-1])
-    assert saved.episodes >= 3 and saved.n_updates > 0
-    assert saved.optim.state_dict()["state"]  # the optimiser's moments travel with it
+    ckpt = sorted((run / "checkpoints").glob("ep_*.safetensors"))[-1]
+    saved = counters(ckpt)
+    assert saved["_episode_num"] >= 3 and saved["_n_updates"] > 0
+    assert any(k.startswith("optim.") for k in load_file(str(ckpt)))  # the optimiser's moments
     assert train.main(["--resume", str(run), "--episodes", "5", "--no-progress", "--save-replay"]) == 0
-    final = QMIX.load(run / "final.safetensors")
-    assert final.episodes > saved.episodes and final.num_timesteps > saved.num_timesteps
+    final = counters(run / "final.safetensors")
+    assert final["_episode_num"] > saved["_episode_num"]
+    assert final["num_timesteps"] > saved["num_timesteps"]
 
 
 def test_one_tensorboard_writer_with_episodes_on_every_x_axis(tmp_path):

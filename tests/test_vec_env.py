@@ -9,6 +9,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import build_model, default_hyperparams
+from sb3_diffrew.algos.madqn import MaskInObservation
 from sb3_diffrew.algos.mappo import active_rows
 from sb3_diffrew.vec_env import make_vec_env
 
@@ -52,7 +53,7 @@ class LegalActionChecker(VecEnvWrapper):
 
     def __init__(self, venv):
         super().__init__(venv)
-        self.n_seats, self.checked = venv.n_seats, 0
+        self.n_seats, self.episode_steps, self.checked, self.occupied = venv.n_seats, venv.episode_steps, 0, 0
 
     def reset(self):
         return self.venv.reset()
@@ -61,6 +62,7 @@ class LegalActionChecker(VecEnvWrapper):
         masks = self.venv.action_masks()
         assert masks[np.arange(len(actions)), actions].all(), "a masked action was taken"
         self.checked += len(actions)
+        self.occupied += int(active_rows(masks).sum())
         self.venv.step_async(actions)
 
     def step_wait(self):
@@ -81,7 +83,8 @@ def test_masks_reach_the_algorithm_and_empty_slots_do_not_train(venv, algo):
     else:
         hp.update(learning_starts_episodes=0.5, exploration_fraction=0.1)
     checked = LegalActionChecker(venv)
-    model = build_model(algo, checked, hp, CFG.episode_steps, venv.n_seats, seed=0, device="cpu")
+    algo_env = checked if algo == "mappo" else MaskInObservation(checked)  # as make_algo_env does
+    model = build_model(algo, algo_env, hp, CFG.episode_steps, venv.n_seats, seed=0, device="cpu")
     model.learn(total_timesteps=2 * CFG.episode_steps * venv.num_envs)
     assert checked.checked > 0
     if algo == "mappo":
@@ -95,9 +98,11 @@ def test_masks_reach_the_algorithm_and_empty_slots_do_not_train(venv, algo):
     else:
         rb = model.replay_buffer
         n = rb.size()
-        assert n == model.stored_transitions
+        assert n == checked.occupied  # every occupied decision, and nothing else
         assert 0 < n < model.num_timesteps  # far fewer than all slot-steps
-        assert np.abs(rb.observations[:n, 0]).sum(axis=1).min() > 0  # no all-zero empty slots
+        obs_dim = venv.observation_space.shape[0]
+        assert np.abs(rb.observations[:n, 0, :obs_dim]).sum(axis=1).min() > 0  # no empty slot
+        assert (rb.next_observations[:n, 0, obs_dim:].sum(axis=1) >= 1).all()  # next masks stored
 
 
 def test_no_one_sample_minibatch_reaches_maskable_ppo():

@@ -54,11 +54,19 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 
+# QMIX's keywords that are not hyperparameters of a run.
+_NOT_HYPERPARAMS = {"self", "policy", "env", "dims", "policy_kwargs", "tensorboard_log", "verbose",
+                    "seed", "device", "_init_setup_model"}
+
+
 def default_hyperparams(algo: str) -> dict[str, Any]:
-    if algo == "qmix":
+    if algo == "qmix":  # its typed, documented keywords are the defaults
+        import inspect
+
         from ..qmix import QMIX
 
-        return QMIX.default_hyperparams()
+        return {name: p.default for name, p in inspect.signature(QMIX.__init__).parameters.items()
+                if name not in _NOT_HYPERPARAMS}
     return dict(DEFAULTS[algo])
 
 
@@ -151,7 +159,7 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats
     if algo == "qmix":
         from ..qmix import QMIX
 
-        return QMIX(venv, seed=seed, device=device, **hp)
+        return QMIX("QMIXPolicy", venv, seed=seed, device=device, **hp)
     raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
 
 
@@ -186,57 +194,30 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
         from .central_critic import StateAugmentedVecEnv
 
         venv = StateAugmentedVecEnv(venv)
+    if algo == "madqn":
+        from .madqn import MaskInObservation
+
+        venv = MaskInObservation(venv)
     return venv
 
 
 def algo_name(model) -> str:
-    from ..qmix import QMIX
-    from .madqn import MADQN
-    from .mappo import MAPPO
-
-    for name, cls in (("mappo", MAPPO), ("madqn", MADQN), ("qmix", QMIX)):
-        if isinstance(model, cls):
+    for name in ALGO_NAMES:
+        if isinstance(model, algo_class(name)):
             return name
     raise TypeError(f"{type(model).__name__} is not one of {ALGO_NAMES}")
-
-
-def save_model_file(model, path) -> None:
-    """One ``.safetensors`` file for every algorithm (see :mod:`sb3_diffrew.persistence`)."""
-    from ..persistence import save_sb3_model
-
-    algo = algo_name(model)
-    if algo == "qmix":
-        model.save(path)
-    else:
-        save_sb3_model(model, path, algo)
-
-
-def save_replay_file(model, path) -> None:
-    from ..persistence import save_replay
-
-    if algo_name(model) == "qmix":
-        model.save_replay_buffer(path)
-    else:
-        save_replay(model.replay_buffer, path)
 
 
 def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
                     seed: int, device: str):
     """The model at ``path`` rebuilt for ``venv``; unpickles nothing. Raises
     :class:`~sb3_diffrew.persistence.UnsafeOrUnreadableModel` for a file it cannot use."""
-    from ..persistence import UnsafeOrUnreadableModel, check_sb3_metadata, load_sb3_model, read_metadata
+    from ..persistence import check_metadata, load_model, read_metadata
 
     meta = read_metadata(path)  # refuses .zip and damaged files before anything is built
-    if algo == "qmix":
-        from ..qmix import QMIX
-
-        try:
-            return QMIX.load(path, env=venv, device=device)
-        except ValueError as err:
-            raise UnsafeOrUnreadableModel(str(err)) from err
-    check_sb3_metadata(meta, path, algo)
+    check_metadata(meta, path, algo)
     model = build_model(algo, venv, hp, episode_steps, n_seats, seed, device)
-    load_sb3_model(model, path, meta)
+    load_model(model, path, meta)
     return model
 
 

@@ -1,147 +1,165 @@
-"""MADQN-like training: SB3 DQN with one Q-network shared by all slots.
+"""MADQN-like training: SB3 DQN with one Q-network shared by all seats.
 
-Narrow changes to SB3 2.9's DQN, for multi-agent slots with action masks:
-- epsilon-greedy per slot (SB3 explores the whole vector at once) over LEGAL actions, and the
-  greedy action the arg-max over legal actions;
-- the TD target's max runs over the next state's legal actions (stored in the buffer);
-- only occupied-slot transitions enter the replay buffer (empty slots never do).
+The legal actions travel with the observation: :class:`MaskInObservation` appends each seat's
+action mask to its observation (learner side, like the central critic's state), so SB3's own
+replay buffer stores next-state masks with the next observations and SB3's own ``DQN.train``
+computes the masked TD target, because the Q-network puts illegal actions at -inf
+(:class:`MaskedQNetwork`; its MLP reads the observation without the mask). What stays ours:
+- epsilon-greedy per seat over legal actions (SB3 explores the whole vector at once, over all
+  actions): ``predict`` and the warm-up's random actions;
+- only occupied-seat transitions enter the replay buffer (empty seats never do).
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch as th
-import torch.nn.functional as F
-from sb3_contrib.common.maskable.utils import get_action_masks
+from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from .mappo import active_rows
 
 
-class MaskedReplaySamples(NamedTuple):
-    observations: th.Tensor
-    actions: th.Tensor
-    next_observations: th.Tensor
-    dones: th.Tensor
-    rewards: th.Tensor
-    next_action_masks: th.Tensor
-    discounts: th.Tensor | None = None
+class MaskInObservation(VecEnvWrapper):
+    """Appends each seat's action mask (0/1) to its observation, terminal ones included (a
+    done seat's mask is the one the env gives after the step: the same vehicle's at the time
+    limit, where seats are kept and the target bootstraps)."""
+
+    def __init__(self, venv) -> None:
+        self.n_seats, self.episode_steps = venv.n_seats, venv.episode_steps
+        self.n_actions = int(venv.action_space.n)
+        dim = venv.observation_space.shape[0] + self.n_actions
+        super().__init__(venv, observation_space=spaces.Box(-np.inf, np.inf, (dim,), np.float32))
+
+    def _with_masks(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, self.venv.action_masks()], axis=1).astype(np.float32)
+
+    def reset(self) -> np.ndarray:
+        obs = self.venv.reset()
+        self.reset_infos = self.venv.reset_infos
+        return self._with_masks(obs)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        masks = self.venv.action_masks().astype(np.float32)
+        for i, info in enumerate(infos):
+            if "terminal_observation" in info:
+                info["terminal_observation"] = np.concatenate([info["terminal_observation"], masks[i]])
+        return self._with_masks(obs), rewards, dones, infos
+
+    def action_masks(self) -> np.ndarray:
+        return self.venv.action_masks()
 
 
-class ActiveSlotReplayBuffer(ReplayBuffer):
-    """A flat replay buffer of occupied-slot transitions with next-state action masks."""
+def masks_in(obs: np.ndarray, n_actions: int) -> np.ndarray:
+    """The action masks carried at the end of observations from :class:`MaskInObservation`."""
+    return np.asarray(obs)[..., -n_actions:] > 0.5
+
+
+class ObservationPart(BaseFeaturesExtractor):
+    """The observation without the action mask appended to it."""
+
+    def __init__(self, observation_space: spaces.Box, n_features: int) -> None:
+        super().__init__(observation_space, n_features)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return observations[:, : self.features_dim]
+
+
+class MaskedQNetwork(QNetwork):
+    """SB3's Q-network on the observation part, with illegal actions at -inf."""
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        q = super().forward(obs)
+        return q.masked_fill(obs[:, -q.shape[1]:] < 0.5, -th.inf)
+
+
+class MaskedDQNPolicy(DQNPolicy):
+    """DQNPolicy whose online and target networks are :class:`MaskedQNetwork`."""
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Discrete, *args,
+                 **kwargs) -> None:
+        kwargs["features_extractor_class"] = ObservationPart
+        kwargs["features_extractor_kwargs"] = {
+            "n_features": observation_space.shape[0] - int(action_space.n)}
+        super().__init__(observation_space, action_space, *args, **kwargs)
+
+    def make_q_net(self) -> MaskedQNetwork:
+        net_args = self._update_features_extractor(self.net_args, features_extractor=None)
+        return MaskedQNetwork(**net_args).to(self.device)
+
+
+class ActiveSeatReplayBuffer(ReplayBuffer):
+    """A flat replay buffer (one row per transition, whatever the number of seats) that keeps
+    only the transitions of seats that held a vehicle (more than one legal action)."""
 
     def __init__(self, buffer_size: int, observation_space, action_space, device="auto",
                  n_envs: int = 1, optimize_memory_usage: bool = False,
                  handle_timeout_termination: bool = True) -> None:
-        # Rows are single transitions, whatever the number of vector sub-envs.
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=1,
                          optimize_memory_usage=False,
                          handle_timeout_termination=handle_timeout_termination)
-        self.next_action_masks = np.ones((self.buffer_size, 1, int(action_space.n)), dtype=bool)
+        self.n_actions = int(action_space.n)
 
-    def add_rows(self, obs, next_obs, actions, rewards, dones, timeouts, next_masks) -> None:
-        for i in range(len(obs)):
-            p = self.pos
-            self.observations[p, 0] = obs[i]
-            self.next_observations[p, 0] = next_obs[i]
-            self.actions[p, 0] = actions[i]
-            self.rewards[p, 0] = rewards[i]
-            self.dones[p, 0] = dones[i]
-            self.timeouts[p, 0] = timeouts[i]
-            self.next_action_masks[p, 0] = next_masks[i]
-            self.pos += 1
-            if self.pos == self.buffer_size:
-                self.full, self.pos = True, 0
+    def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:
+        for i in np.flatnonzero(active_rows(masks_in(obs, self.n_actions))):
+            super().add(obs[i:i + 1], next_obs[i:i + 1], action[i:i + 1], reward[i:i + 1],
+                        done[i:i + 1], [infos[i]])
 
-    def _get_samples(self, batch_inds: np.ndarray, env=None) -> MaskedReplaySamples:
-        env_inds = np.zeros(len(batch_inds), dtype=np.int64)
-        data = (
-            self.observations[batch_inds, env_inds],
-            self.actions[batch_inds, env_inds],
-            self.next_observations[batch_inds, env_inds],
-            (self.dones[batch_inds, env_inds] * (1 - self.timeouts[batch_inds, env_inds])).reshape(-1, 1),
-            self.rewards[batch_inds, env_inds].reshape(-1, 1),
-        )
-        tensors = tuple(map(self.to_torch, data))
-        masks = th.as_tensor(self.next_action_masks[batch_inds, env_inds], device=self.device)
-        return MaskedReplaySamples(*tensors, next_action_masks=masks)
+    ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"pos": np.array(self.pos), "full": np.array(self.full),
+                **{name: getattr(self, name) for name in self.ARRAYS}}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.ARRAYS:
+            if state[name].shape != getattr(self, name).shape:
+                raise ValueError(f"{name} has shape {state[name].shape}, the buffer "
+                                 f"{getattr(self, name).shape}")
+        for name in self.ARRAYS:
+            setattr(self, name, np.array(state[name]))
+        self.pos, self.full = int(state["pos"]), bool(state["full"])
 
 
 class MADQN(DQN):
-    """DQN with per-slot masked epsilon-greedy, masked TD targets, occupied-slot replay."""
+    """DQN with per-seat masked epsilon-greedy, masked TD targets, occupied-seat replay; the
+    env must be wrapped in :class:`MaskInObservation`."""
+
+    policy_aliases = {**DQN.policy_aliases, "MlpPolicy": MaskedDQNPolicy}
 
     def __init__(self, *args, **kwargs) -> None:
-        kwargs.setdefault("replay_buffer_class", ActiveSlotReplayBuffer)
+        kwargs.setdefault("replay_buffer_class", ActiveSeatReplayBuffer)
         super().__init__(*args, **kwargs)
-        self._decision_masks: np.ndarray | None = None
-        self.stored_transitions = 0
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = False,
                 action_masks: np.ndarray | None = None):
-        obs = np.asarray(observation)
-        single = obs.ndim == 1
-        obs = obs[None] if single else obs
-        with th.no_grad():
-            q = self.q_net(th.as_tensor(obs, device=self.device).float()).cpu().numpy()
-        if action_masks is not None:
-            masks = np.asarray(action_masks, dtype=bool).reshape(q.shape)
-            q = np.where(masks, q, -np.inf)
-        else:
-            masks = np.ones_like(q, dtype=bool)
-        actions = q.argmax(axis=1)
-        if not deterministic:
-            explore = np.random.rand(len(actions)) < self.exploration_rate
-            for i in np.flatnonzero(explore):
-                actions[i] = np.random.choice(np.flatnonzero(masks[i]))
-        return (actions[0] if single else actions), state
+        """Greedy legal actions, or epsilon-greedy per seat; the masks are in the observation
+        (``action_masks`` is accepted for a common interface and not needed)."""
+        actions, state = self.policy.predict(observation, state, episode_start, deterministic=True)
+        if deterministic:
+            return actions, state
+        masks = masks_in(observation, int(self.action_space.n)).reshape(-1, int(self.action_space.n))
+        actions = np.array(actions).reshape(-1)
+        for i in np.flatnonzero(np.random.rand(len(actions)) < self.exploration_rate):
+            actions[i] = np.random.choice(np.flatnonzero(masks[i]))
+        return actions.reshape(np.shape(observation)[:-1]), state
 
     def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
-        masks = get_action_masks(self.env)
-        self._decision_masks = masks
-        if self.num_timesteps < learning_starts:
-            action = np.array([np.random.choice(np.flatnonzero(m)) for m in masks])
-        else:
-            action, _ = self.predict(self._last_obs, deterministic=False, action_masks=masks)
+        if self.num_timesteps >= learning_starts:
+            action, _ = self.predict(self._last_obs, deterministic=False)
+            return action, action
+        masks = masks_in(self._last_obs, int(self.action_space.n))  # warm-up: random legal actions
+        action = np.array([np.random.choice(np.flatnonzero(m)) for m in masks])
         return action, action
 
-    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones,
-                          infos: list[dict[str, Any]]) -> None:
-        rows = np.flatnonzero(active_rows(self._decision_masks))
-        next_obs = np.array(new_obs, copy=True)
-        for i in rows:
-            if dones[i] and infos[i].get("terminal_observation") is not None:
-                next_obs[i] = infos[i]["terminal_observation"]
-        next_masks = get_action_masks(self.env)[rows]
-        timeouts = [infos[i].get("TimeLimit.truncated", False) for i in rows]
-        replay_buffer.add_rows(self._last_obs[rows], next_obs[rows], buffer_action[rows],
-                               reward[rows], dones[rows], timeouts, next_masks)
-        self.stored_transitions += len(rows)
-        self._last_obs = new_obs
-
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        if self.replay_buffer.size() == 0:  # no CAV decided yet (sparse traffic, 0 % CAVs)
-            return
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        losses = []
-        for _ in range(gradient_steps):
-            data = self.replay_buffer.sample(batch_size)
-            with th.no_grad():
-                next_q = self.q_net_target(data.next_observations)
-                next_q = next_q.masked_fill(~data.next_action_masks, -th.inf).max(dim=1).values
-                target = data.rewards + (1 - data.dones) * self.gamma * next_q.reshape(-1, 1)
-            current = th.gather(self.q_net(data.observations), dim=1, index=data.actions.long())
-            loss = F.smooth_l1_loss(current, target)
-            losses.append(loss.item())
-            self.policy.optimizer.zero_grad()
-            loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-            self.policy.optimizer.step()
-        self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)))
-        self.logger.record("train/replay_size", self.replay_buffer.size())
+        if self.replay_buffer.size() > 0:  # none before a CAV decided (sparse traffic, 0 % CAVs)
+            super().train(gradient_steps, batch_size)
+            self.logger.record("train/replay_size", self.replay_buffer.size())

@@ -40,8 +40,9 @@ class EpisodeBuffer:
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        idx = rng.choice(self.size, size=batch_size, replace=self.size < batch_size)
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        """``batch_size`` episodes (numpy's global generator, seeded by SB3's ``set_random_seed``)."""
+        idx = np.random.choice(self.size, size=batch_size, replace=self.size < batch_size)
         longest = int(self.data["filled"][idx].sum(axis=1).max())  # trim the common padding
         out = {}
         for key, arr in self.data.items():
@@ -53,6 +54,59 @@ class EpisodeBuffer:
         return {"pos": self.pos, "size": self.size, **{k: v[: self.size] for k, v in self.data.items()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.size, self.pos = int(state["size"]), int(state["pos"])
+        size = int(state["size"])
+        for key, arr in self.data.items():
+            if state[key].shape != (size, *arr.shape[1:]):
+                raise ValueError(f"{key} has shape {state[key].shape}, the buffer "
+                                 f"{(size, *arr.shape[1:])}")
+        self.size, self.pos = size, int(state["pos"])
         for key, arr in self.data.items():
             arr[: self.size] = state[key]
+
+
+class EpisodeRecorder:
+    """Each env copy's running episode, step by step, in the arrays ``EpisodeBuffer.add`` takes.
+
+    The team reward of a step is the first occupied seat's (every seat gets the team's under
+    parameter sharing); the episode ends at the copy's ``episode_metrics`` info (seat 0) and
+    bootstraps unless every seat truly terminated."""
+
+    KEYS = ("obs", "state", "avail", "active", "actions", "reward")
+
+    def __init__(self, n_copies: int, n_seats: int) -> None:
+        self.n_copies, self.n_seats = n_copies, n_seats
+        self.episodes: list[dict[str, list]] = []
+
+    def start_all(self, obs: np.ndarray, states: np.ndarray, masks: np.ndarray) -> None:
+        self.episodes = [self._start(obs, states, masks, c) for c in range(self.n_copies)]
+
+    def _start(self, obs, states, masks, c: int) -> dict[str, list]:
+        episode: dict[str, list] = {key: [] for key in self.KEYS}
+        self._append_inputs(episode, obs, states, masks, c)
+        return episode
+
+    def _append_inputs(self, episode, obs, states, masks, c: int) -> None:
+        rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+        episode["obs"].append(np.asarray(obs[rows], np.float32))
+        episode["state"].append(states[c])
+        episode["avail"].append(np.asarray(masks[rows], bool))
+        episode["active"].append(np.asarray(masks[rows], bool).sum(-1) > 1)
+
+    def record(self, actions, rewards, masks, new_obs, new_states, new_masks,
+               infos) -> list[tuple[int, dict[str, np.ndarray]]]:
+        """Add one vector step; returns (copy, episode arrays) for each copy whose episode ended."""
+        ended = []
+        for c, episode in enumerate(self.episodes):
+            rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+            active = np.asarray(masks[rows], bool).sum(-1) > 1
+            episode["actions"].append(actions[rows])
+            episode["reward"].append(float(rewards[rows][active][0]) if active.any() else 0.0)
+            self._append_inputs(episode, new_obs, new_states, new_masks, c)
+            if "episode_metrics" not in infos[c * self.n_seats]:
+                continue
+            truncated = any(info.get("TimeLimit.truncated", False) for info in infos[rows])
+            steps = len(episode["reward"])
+            episode["terminated"] = [0.0] * (steps - 1) + [0.0 if truncated else 1.0]
+            ended.append((c, {key: np.asarray(v) for key, v in episode.items()}))
+            self.episodes[c] = self._start(new_obs, new_states, new_masks, c)
+        return ended

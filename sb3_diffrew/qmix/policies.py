@@ -1,14 +1,25 @@
-"""QMIX networks: the shared recurrent agent and the monotonic hypernetwork mixer."""
+"""QMIX networks: the shared recurrent agent, the monotonic hypernetwork mixer, and the
+policy that holds both with their target copies and the optimiser (SB3's ``BasePolicy``)."""
 
 from __future__ import annotations
 
+import copy
+from typing import Any
+
+import numpy as np
 import torch as th
 import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
+
+# (GRU memory (copies * seats, hidden), last action (copies, seats), last occupied (copies, seats))
+QMIXState = tuple[th.Tensor, np.ndarray, np.ndarray]
 
 
 class RNNAgent(nn.Module):
-    """Per-slot Q-network shared by all slots: MLP -> GRUCell(hidden) -> Q over actions."""
+    """Per-seat Q-network shared by all seats: MLP -> GRUCell(hidden) -> Q over actions."""
 
     def __init__(self, input_dim: int, n_actions: int, hidden_dim: int = 64,
                  local_head: bool = False) -> None:
@@ -56,3 +67,118 @@ class QMixer(nn.Module):
         w2 = th.abs(self.hyper_w2(s)).view(-1, self.embed_dim, 1)
         v = self.hyper_v(s).view(-1, 1, 1)
         return (th.bmm(hidden, w2) + v).view(lead)
+
+
+class QMIXPolicy(BasePolicy):
+    """The agent network and the mixer (learned together by one optimiser) and their targets.
+
+    A seat's observation is its vehicle's; the agent also gets its own last action (one-hot,
+    zero after an empty decision) and, with ``slot_id``, a one-hot seat id. The GRU memory of a
+    seat is kept only while the same vehicle holds it without a break.
+
+    :param observation_space: one seat's observation space
+    :param action_space: one seat's (discrete) action space
+    :param lr_schedule: learning-rate schedule (the optimiser starts at ``lr_schedule(1)``)
+    :param n_agents: seats per team (one env copy), the mixer's inputs
+    :param state_dim: length of the global state the mixer is conditioned on
+    :param hidden_dim: GRU hidden size of the agent network
+    :param mixer_embed_dim: mixer embedding size
+    :param hypernet_dim: hypernetwork hidden size
+    :param slot_id: add a one-hot seat id to the agent input
+    :param local_head: build the authors' second "local Q" head
+    :param optimizer_class: optimiser of the agent and mixer parameters
+    :param optimizer_kwargs: its keyword arguments besides the learning rate
+    """
+
+    def __init__(self, observation_space: spaces.Box, action_space: spaces.Discrete,
+                 lr_schedule: Schedule, n_agents: int, state_dim: int, hidden_dim: int = 64,
+                 mixer_embed_dim: int = 32, hypernet_dim: int = 64, slot_id: bool = False,
+                 local_head: bool = False, optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
+                 optimizer_kwargs: dict[str, Any] | None = None) -> None:
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs)
+        self.n_agents, self.n_actions = n_agents, int(action_space.n)
+        self.obs_dim, self.hidden_dim, self.slot_id = int(observation_space.shape[0]), hidden_dim, slot_id
+        input_dim = self.obs_dim + self.n_actions + (n_agents if slot_id else 0)
+        self.agent = RNNAgent(input_dim, self.n_actions, hidden_dim, local_head=local_head)
+        self.mixer = QMixer(n_agents, state_dim, mixer_embed_dim, hypernet_dim)
+        self.target_agent = copy.deepcopy(self.agent)
+        self.target_mixer = copy.deepcopy(self.mixer)
+        self.optimizer = optimizer_class(self.learned_parameters(), lr=lr_schedule(1),
+                                         **self.optimizer_kwargs)
+
+    def learned_parameters(self) -> list[nn.Parameter]:
+        return [*self.agent.parameters(), *self.mixer.parameters()]
+
+    def update_target(self) -> None:
+        self.target_agent.load_state_dict(self.agent.state_dict())
+        self.target_mixer.load_state_dict(self.mixer.state_dict())
+
+    def agent_inputs(self, obs: th.Tensor, last_action: th.Tensor, last_active: th.Tensor) -> th.Tensor:
+        """obs (..., K, D), last_action (..., K) ints, last_active (..., K) bools."""
+        onehot = F.one_hot(last_action.clamp(min=0), self.n_actions).float() * last_active.unsqueeze(-1)
+        parts = [obs, onehot]
+        if self.slot_id:
+            parts.append(th.eye(self.n_agents, device=obs.device).expand(*obs.shape[:-1], self.n_agents))
+        return th.cat(parts, dim=-1)
+
+    def q_sequences(self, agent: RNNAgent, batch: dict[str, th.Tensor],
+                    hiddens: list | None = None) -> th.Tensor:
+        """Per-seat Q over a batch of episodes: (B, T+1, K, A); the GRU states into
+        ``hiddens`` if given."""
+        obs, active, actions = batch["obs"], batch["active"], batch["actions"]
+        b, t1, k, _ = obs.shape
+        last_action = th.cat([th.full_like(actions[:, :1], -1), actions], dim=1)[:, :t1]
+        last_active = th.cat([th.zeros_like(active[:, :1]), active[:, :-1]], dim=1)
+        inputs = self.agent_inputs(obs, last_action, last_active)
+        hidden = th.zeros(b * k, self.hidden_dim, device=self.device)
+        out = []
+        for t in range(t1):
+            keep = last_active[:, t].reshape(-1, 1).float()
+            q, hidden = agent(inputs[:, t].reshape(b * k, -1), hidden * keep)
+            out.append(q.view(b, k, -1))
+            if hiddens is not None:
+                hiddens.append(hidden.view(b, k, -1))
+        return th.stack(out, dim=1)
+
+    def q_step(self, observation: np.ndarray, state: QMIXState | None,
+               episode_start: np.ndarray | None, action_masks: np.ndarray | None):
+        """One decision of every seat: (Q with illegal actions at -inf (C, K, A), the GRU
+        memory after it, the masks (C, K, A), which seats hold a vehicle (C, K))."""
+        k, n_act = self.n_agents, self.n_actions
+        obs = np.asarray(observation, dtype=np.float32).reshape(-1, k, self.obs_dim)
+        c = len(obs)
+        masks = (np.ones((c, k, n_act), bool) if action_masks is None
+                 else np.asarray(action_masks, bool).reshape(c, k, n_act))
+        active = masks.sum(-1) > 1  # an empty seat has one legal action
+        if state is None:
+            state = (th.zeros(c * k, self.hidden_dim, device=self.device),
+                     np.full((c, k), -1), np.zeros((c, k), bool))
+        hidden, last_action, last_active = state
+        if episode_start is not None:
+            last_active = last_active & ~np.asarray(episode_start, bool).reshape(c, k)
+        keep = th.as_tensor(last_active.reshape(-1, 1), dtype=th.float32, device=self.device)
+        with th.no_grad():
+            inputs = self.agent_inputs(th.as_tensor(obs, device=self.device),
+                                       th.as_tensor(last_action, device=self.device),
+                                       th.as_tensor(last_active, device=self.device))
+            q, hidden = self.agent(inputs.reshape(c * k, -1), hidden * keep)
+        q = q.cpu().numpy().reshape(c, k, n_act)
+        q[~masks] = -np.inf
+        return q, hidden, masks, active
+
+    @staticmethod
+    def next_state(actions: np.ndarray, hidden: th.Tensor, active: np.ndarray) -> QMIXState:
+        return hidden, np.where(active, actions, -1), active
+
+    def predict(self, observation: np.ndarray, state: QMIXState | None = None,
+                episode_start: np.ndarray | None = None, deterministic: bool = True,
+                action_masks: np.ndarray | None = None) -> tuple[np.ndarray, QMIXState]:
+        """Greedy legal actions for (copies * K) seats and the recurrent state after them
+        (exploration is the algorithm's, as in SB3's DQN)."""
+        q, hidden, _, active = self.q_step(observation, state, episode_start, action_masks)
+        actions = q.argmax(-1)  # an empty seat's only legal action
+        return actions.reshape(-1), self.next_state(actions, hidden, active)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        raise NotImplementedError("QMIX acts per team with memory: use predict(obs, state, ...)")

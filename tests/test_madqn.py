@@ -1,0 +1,61 @@
+"""MADQN on SB3's own DQN.train: the masks travel in the observation, so the TD target's max
+runs over the next state's legal actions only, and greedy actions are legal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from matrix_game import make_vec
+from stable_baselines3.common.logger import configure
+
+from sb3_diffrew.algos.madqn import MADQN, MaskInObservation, masks_in
+
+
+def madqn() -> MADQN:
+    model = MADQN("MlpPolicy", MaskInObservation(make_vec(copies=1)), learning_starts=0,
+                  batch_size=8, buffer_size=100, policy_kwargs={"net_arch": [16]}, seed=0)
+    model.set_logger(configure(None, []))
+    return model
+
+
+def fill(model: MADQN, next_mask: list[float]) -> None:
+    """Transitions of two occupied seats whose next state allows ``next_mask``."""
+    rng = np.random.default_rng(0)
+    for _ in range(16):
+        obs = np.concatenate([rng.normal(size=(2, 3)), np.ones((2, 2))], axis=1).astype(np.float32)
+        nxt = np.concatenate([rng.normal(size=(2, 3)), np.tile(next_mask, (2, 1))], axis=1)
+        model.replay_buffer.add(obs, nxt.astype(np.float32), np.array([[1], [0]]),
+                                np.array([1.0, -1.0]), np.array([False, False]), [{}, {}])
+
+
+def weights_after_one_update(next_mask: list[float], bump: float) -> list[th.Tensor]:
+    model = madqn()
+    fill(model, next_mask)
+    with th.no_grad():  # make action 0 look best to the target network
+        model.q_net_target.q_net[-1].bias[0] += bump
+    np.random.seed(0)  # the same minibatch
+    model.train(gradient_steps=1, batch_size=8)
+    return [p.detach().clone() for p in model.q_net.parameters()]
+
+
+def test_td_target_ignores_an_illegal_next_action():
+    base = weights_after_one_update([0.0, 1.0], bump=0.0)
+    bumped = weights_after_one_update([0.0, 1.0], bump=1e4)
+    assert all(th.equal(a, b) for a, b in zip(base, bumped))
+    # the same bump on a legal action changes the update: the check can fail
+    legal = weights_after_one_update([1.0, 1.0], bump=1e4)
+    assert not all(th.equal(a, b) for a, b in zip(weights_after_one_update([1.0, 1.0], 0.0), legal))
+
+
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_predict_never_picks_a_masked_action(deterministic):
+    model = madqn()
+    model.exploration_rate = 1.0
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        masks = rng.random((2, 2)) > 0.5
+        masks[np.arange(2), rng.integers(0, 2, 2)] = True
+        obs = np.concatenate([rng.normal(size=(2, 3)), masks], axis=1).astype(np.float32)
+        actions, _ = model.predict(obs, deterministic=deterministic)
+        assert masks_in(obs, 2)[np.arange(2), actions].all()
