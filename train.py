@@ -55,7 +55,11 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                         "a new, longer budget)")
     p.add_argument("--seed", type=int, default=0, help="seed of SUMO, torch and numpy")
     p.add_argument("--n-envs", type=int, default=run.n_envs,
-                   help="env copies, one worker process each (4 measured fastest on 2 cores)")
+                   help="env copies (4 measured fastest on 2 cores): copy 0 steps in this process "
+                        "while worker processes step the others")
+    p.add_argument("--env-in-workers", action="store_true",
+                   help="run every env copy in a worker process (a SUMO crash then cannot take "
+                        "the learner down; slower on few cores)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
     p.add_argument("--num-threads", type=int, default=1,
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
@@ -133,7 +137,8 @@ def build_config(args: argparse.Namespace) -> RunConfig:
                      reward_config=reward_config, hyperparams=hyperparams)
 
 
-RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "device", "save_replay"}
+RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "device", "save_replay",
+                "env_in_workers"}
 
 
 def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
@@ -211,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = args.resume if args.resume.is_file() else True
     try:
         final = train(cfg, run_dir, resume=resume, show_progress=not args.no_progress,
-                      save_replay=args.save_replay)
+                      save_replay=args.save_replay, env_in_learner=not args.env_in_workers)
     except KeyboardInterrupt:
         return 130
     except (UnsafeOrUnreadableModel, FileNotFoundError) as err:

@@ -43,19 +43,20 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
 
 
 def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progress: bool = True,
-          save_replay: bool = False) -> Path:
+          save_replay: bool = False, env_in_learner: bool = True) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path.
 
     ``resume``: True continues from the newest readable checkpoint (an unreadable one is
     skipped with a warning), a path continues from that checkpoint. Whatever fails after the
     env's workers started, they are closed; a failure inside ``learn()`` first writes a
-    checkpoint."""
+    checkpoint. ``env_in_learner``: env copy 0 steps in this process while the workers step
+    the others (on 2 cores +5-10 % env steps/s, README); False: every copy in a worker."""
     run_dir = Path(run_dir)
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
-    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs)
+    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, in_process=env_in_learner)
     eval_venv = model = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
@@ -174,10 +175,11 @@ def trim_progress(run_dir: Path, episodes: int) -> None:
 
 
 def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
-                      training: bool = True):
-    """The run's VecEnv (worker processes), as the algorithm reads it."""
+                      training: bool = True, in_process: bool = False):
+    """The run's VecEnv as the algorithm reads it: worker processes, and with ``in_process``
+    copy 0 in this process (libsumo: one simulation per process, so only one)."""
     return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
-                         training=training)
+                         training=training, in_process=in_process)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):

@@ -138,3 +138,28 @@ def test_cavs_without_a_slot_are_counted_in_the_episode_summary():
         assert 0.0 < summary["uncontrolled_share"] <= 1.0
     finally:
         env.close()
+
+
+def test_lean_policy_gives_sb3_contribs_values_log_probs_and_entropy():
+    from gymnasium import spaces
+    from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+
+    from sb3_diffrew.algos.mappo import SeatPolicy
+
+    obs_space, act_space = spaces.Box(-np.inf, np.inf, (7,), np.float32), spaces.Discrete(9)
+    lean = SeatPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[16])
+    reference = MaskableActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[16])
+    reference.load_state_dict(lean.state_dict())
+    g = th.Generator().manual_seed(0)
+    obs = th.randn(64, 7, generator=g)
+    masks = th.rand(64, 9, generator=g) > 0.4
+    masks[:, 4] = True
+    actions = th.multinomial(masks.float(), 1, generator=g).squeeze(-1)  # legal actions
+    for ours, theirs in zip(lean.evaluate_actions(obs, actions, masks),
+                            reference.evaluate_actions(obs, actions, masks)):
+        assert th.allclose(ours, theirs, atol=1e-6)
+    _, values, log_prob = lean(obs, deterministic=True, action_masks=masks)
+    greedy = reference.get_distribution(obs, action_masks=masks.numpy()).get_actions(deterministic=True)
+    assert th.equal(lean(obs, deterministic=True, action_masks=masks)[0], greedy)
+    ref_values, ref_log_prob, _ = reference.evaluate_actions(obs, greedy, masks)
+    assert th.allclose(values, ref_values, atol=1e-6) and th.allclose(log_prob, ref_log_prob, atol=1e-6)

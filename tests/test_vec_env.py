@@ -154,3 +154,29 @@ def test_central_critic_actor_ignores_the_state_and_critic_reads_it():
     logits = [policy.get_distribution(v).distribution.logits for v in (x, y)]
     assert th.allclose(*logits)
     assert not th.allclose(policy.predict_values(x), policy.predict_values(y))
+
+
+def test_a_seat_step_crosses_the_pipe_unchanged():
+    # The worker sends its per-seat arrays packed into one buffer: they must arrive as they were.
+    import json
+    import pickle
+    from multiprocessing.reduction import ForkingPickler
+
+    from sb3_diffrew.seats import SeatedHighway
+
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr",
+                        n_seats=8, with_state=True)
+    try:
+        out, rng = env.reset(seed=0), np.random.default_rng(0)
+        for _ in range(35):  # through an episode's end (terminal observations, a summary)
+            out = env.step(random_legal(out.masks, rng))
+            back = pickle.loads(ForkingPickler.dumps(out))
+            for name in ("obs", "rewards", "terminated", "truncated", "masks", "state", "acted"):
+                sent, got = getattr(out, name), getattr(back, name)
+                assert got.dtype == sent.dtype and np.array_equal(got, sent), name
+            assert back.exits == out.exits
+            assert json.dumps(back.summary, sort_keys=True) == json.dumps(out.summary, sort_keys=True)
+            assert back.terminal_obs.keys() == out.terminal_obs.keys()
+            assert np.isnan(back.team_reward) == np.isnan(out.team_reward)
+    finally:
+        env.close()

@@ -63,43 +63,55 @@ def observe(
     ``egos`` are indices into the road lists, ``goals`` the egos' goal indices.
     """
     rows, masks, fronts = [], [], []
-    n = len(x)
-    width = p.n_max * N_NBR_COLS
+    # Locals, not attribute lookups, in the O(egos x vehicles) loop (measured ~30 % faster).
+    n, length, obs_range, d_max = len(x), p.length, p.obs_range, p.d_max
+    min_gap = p.min_gap if p.min_gap is not None else -1.0
+    top, width = p.n_lanes - 1, p.n_max * N_NBR_COLS
+    pad = [0.0] * width
+    v_max, road_length = p.speed_limit, p.road_length
     for e, g_e in zip(egos, goals, strict=False):
         xe, le, ve = x[e], lane[e], v[e]
-        gaps = [p.d_max, p.d_max, p.d_max]  # left, same, right
-        close = [False, False, False]
+        gap_l = gap_s = gap_r = d_max  # nearest leader: left, same, right lane
+        close_l = close_r = False
         near = []
         for j in range(n):
-            if j == e:
-                continue
             dl = lane[j] - le
-            if dl < -1 or dl > 1:
+            if dl < -1 or dl > 1 or j == e:
                 continue
             dx = x[j] - xe
-            col = 1 - dl
             if dx > 0:
-                gap = dx - p.length
-                gaps[col] = min(gaps[col], gap if gap > 0 else 0.0)
-            if dl and abs(dx) - p.length < (p.min_gap if p.min_gap is not None else -1.0):
-                close[col] = True
-            if abs(dx) <= p.obs_range:
-                near.append((abs(dx), j, dx, dl))
-        if le == p.n_lanes - 1:
-            gaps[0] = 0.0
+                gap = dx - length if dx > length else 0.0
+                if dl == 0:
+                    gap_s = gap if gap < gap_s else gap_s
+                elif dl == 1:
+                    gap_l = gap if gap < gap_l else gap_l
+                else:
+                    gap_r = gap if gap < gap_r else gap_r
+            adx = dx if dx >= 0 else -dx
+            if dl and adx - length < min_gap:
+                if dl == 1:
+                    close_l = True
+                else:
+                    close_r = True
+            if adx <= obs_range:
+                near.append((adx, j, dx, dl))
+        if le == top:
+            gap_l = 0.0
         if le == 0:
-            gaps[2] = 0.0
+            gap_r = 0.0
         near.sort()
-        row = [xe / p.road_length, le / (p.n_lanes - 1), ve / p.speed_limit, 1.0,
-               *GOAL_ONEHOT[g_e], *(min(d, p.obs_range) / p.obs_range for d in gaps)]
+        row = [xe / road_length, le / top, ve / v_max, 1.0, *GOAL_ONEHOT[g_e],
+               (gap_l if gap_l < obs_range else obs_range) / obs_range,
+               (gap_s if gap_s < obs_range else obs_range) / obs_range,
+               (gap_r if gap_r < obs_range else obs_range) / obs_range]
         for _, j, dx, dl in near[: p.n_max]:
-            row += (dx / p.obs_range, float(dl), (v[j] - ve) / p.speed_limit,
+            row += (dx / obs_range, float(dl), (v[j] - ve) / v_max,
                     (1.0 if cav[j] else 0.0) - 1.0, 0.0 if goal[j] == g_e else 1.0)
-        row += [0.0] * (N_OWN + width - len(row))
+        row += pad[: N_OWN + width - len(row)]
         rows.append(row)
-        left_ok = le < p.n_lanes - 1 and not close[0]
-        right_ok = le > 0 and not close[2]
+        left_ok = le < top and not close_l
+        right_ok = le > 0 and not close_r
         masks.append((right_ok,) * 3 + (True,) * 3 + (left_ok,) * 3)
-        fronts.append(gaps[1])
+        fronts.append(gap_s)
     obs = np.array(rows, dtype=np.float32).reshape(len(egos), N_OWN + width)
     return obs, np.array(masks, dtype=bool).reshape(len(egos), 9), fronts

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
 
+from .appended_obs import AppendedObservation
 from .mappo import SeatPolicy
 
 
@@ -64,32 +63,13 @@ class CentralCriticPolicy(SeatPolicy):
         return data
 
 
-class StateAugmentedVecEnv(VecEnvWrapper):
+class StateAugmentedVecEnv(AppendedObservation):
     """Appends each env copy's global state (``venv.global_states()``) to its seats'
     observations, terminal observations included."""
 
     def __init__(self, venv) -> None:
-        self.n_seats, self.state_dim = venv.n_seats, venv.state_dim
-        self.episode_steps = venv.episode_steps
         self.actor_dim = venv.observation_space.shape[0]
-        space = spaces.Box(-np.inf, np.inf, (self.actor_dim + self.state_dim,), np.float32)
-        super().__init__(venv, observation_space=space)
+        super().__init__(venv, venv.state_dim)
 
-    def _states(self) -> np.ndarray:
-        return np.repeat(self.venv.global_states(), self.n_seats, axis=0)
-
-    def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
-        self.reset_infos = self.venv.reset_infos
-        return np.concatenate([obs, self._states()], axis=1).astype(np.float32)
-
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        states = self._states()
-        for i, info in enumerate(infos):
-            if "terminal_observation" in info:
-                info["terminal_observation"] = np.concatenate([info["terminal_observation"], states[i]])
-        return np.concatenate([obs, states], axis=1).astype(np.float32), rewards, dones, infos
-
-    def action_masks(self) -> np.ndarray:
-        return self.venv.action_masks()
+    def extra(self) -> np.ndarray:
+        return np.repeat(self.venv.global_states(), self.venv.n_seats, axis=0)

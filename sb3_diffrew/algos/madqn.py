@@ -20,40 +20,21 @@ from gymnasium import spaces
 from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
+from .appended_obs import AppendedObservation
 from .mappo import active_rows
 
 
-class MaskInObservation(VecEnvWrapper):
+class MaskInObservation(AppendedObservation):
     """Appends each seat's action mask (0/1) to its observation, terminal ones included (a
     done seat's mask is the one the env gives after the step: the same vehicle's at the time
     limit, where seats are kept and the target bootstraps)."""
 
     def __init__(self, venv) -> None:
-        self.n_seats, self.episode_steps = venv.n_seats, venv.episode_steps
-        self.n_actions = int(venv.action_space.n)
-        dim = venv.observation_space.shape[0] + self.n_actions
-        super().__init__(venv, observation_space=spaces.Box(-np.inf, np.inf, (dim,), np.float32))
+        super().__init__(venv, int(venv.action_space.n))
 
-    def _with_masks(self, obs: np.ndarray) -> np.ndarray:
-        return np.concatenate([obs, self.venv.action_masks()], axis=1).astype(np.float32)
-
-    def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
-        self.reset_infos = self.venv.reset_infos
-        return self._with_masks(obs)
-
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        masks = self.venv.action_masks().astype(np.float32)
-        for i, info in enumerate(infos):
-            if "terminal_observation" in info:
-                info["terminal_observation"] = np.concatenate([info["terminal_observation"], masks[i]])
-        return self._with_masks(obs), rewards, dones, infos
-
-    def action_masks(self) -> np.ndarray:
+    def extra(self) -> np.ndarray:
         return self.venv.action_masks()
 
 

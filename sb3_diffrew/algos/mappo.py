@@ -54,33 +54,49 @@ class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):
 
 
 class SeatPolicy(MaskableActorCriticPolicy):
-    """MaskablePPO's MLP policy with a lean rollout ``forward``.
+    """MaskablePPO's MLP policy with a lean ``forward`` and ``evaluate_actions``.
 
-    The same networks, masking and sampling as sb3-contrib 2.9 (``torch.multinomial`` over the
-    masked softmax), without building a validated ``MaskableCategorical`` at every env step:
-    that object cost ~0.25 ms of the ~2 ms a training step took. The PPO update
-    (``evaluate_actions``) is sb3-contrib's own.
+    The same networks, masking, sampling, log-probabilities and entropy as sb3-contrib 2.9
+    (``torch.multinomial`` over the masked softmax; masked entries out of the entropy), without
+    building a validated ``MaskableCategorical`` at every env step and every minibatch: that
+    object cost ~0.25 ms of the ~2 ms a training step took (``tests/test_seats.py`` compares
+    both with sb3-contrib's on a fixed batch).
     """
 
-    def forward(self, obs: th.Tensor, deterministic: bool = False,
-                action_masks: np.ndarray | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
         if self.share_features_extractor:
-            latent_pi, latent_vf = self.mlp_extractor(features)
-        else:
-            latent_pi = self.mlp_extractor.forward_actor(features[0])
-            latent_vf = self.mlp_extractor.forward_critic(features[1])
-        values = self.value_net(latent_vf)
+            return self.mlp_extractor(features)
+        return (self.mlp_extractor.forward_actor(features[0]),
+                self.mlp_extractor.forward_critic(features[1]))
+
+    def _masked_log_p(self, latent_pi: th.Tensor, action_masks) -> tuple[th.Tensor, th.Tensor | None]:
         logits = self.action_net(latent_pi)
+        mask = None
         if action_masks is not None:
             mask = th.as_tensor(action_masks, dtype=th.bool, device=logits.device).reshape(logits.shape)
             logits = logits.masked_fill(~mask, MASKED_LOGIT)
-        log_p = th.log_softmax(logits, dim=-1)
+        return th.log_softmax(logits, dim=-1), mask
+
+    def forward(self, obs: th.Tensor, deterministic: bool = False,
+                action_masks: np.ndarray | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        latent_pi, latent_vf = self._latents(obs)
+        log_p, _ = self._masked_log_p(latent_pi, action_masks)
         if deterministic:
-            actions = logits.argmax(dim=-1)
+            actions = log_p.argmax(dim=-1)
         else:
             actions = th.multinomial(log_p.exp(), 1, True).squeeze(-1)
-        return actions, values, log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        return actions, self.value_net(latent_vf), log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+    def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,
+                         action_masks: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        latent_pi, latent_vf = self._latents(obs)
+        log_p, mask = self._masked_log_p(latent_pi, action_masks)
+        log_prob = log_p.gather(-1, actions.long().reshape(-1, 1)).squeeze(-1)
+        p_log_p = log_p.exp() * log_p
+        if mask is not None:
+            p_log_p = p_log_p.masked_fill(~mask, 0.0)
+        return self.value_net(latent_vf), log_prob, -p_log_p.sum(-1)
 
 
 class MAPPO(MaskablePPO):

@@ -117,10 +117,12 @@ class QMIX(BaseAlgorithm):
         self.set_random_seed(self.seed)
         d = self.dims
         if self.optimizer == "adam":
-            optim: dict[str, Any] = {"optimizer_class": th.optim.Adam, "optimizer_kwargs": {}}
-        else:
+            optim: dict[str, Any] = {"optimizer_class": th.optim.Adam,
+                                     "optimizer_kwargs": {"foreach": True}}
+        else:  # foreach: one fused update over all tensors (the same result, less overhead)
             optim = {"optimizer_class": th.optim.RMSprop,
-                     "optimizer_kwargs": {"alpha": self.rmsprop_alpha, "eps": self.rmsprop_eps}}
+                     "optimizer_kwargs": {"alpha": self.rmsprop_alpha, "eps": self.rmsprop_eps,
+                                          "foreach": True}}
         self.policy = self.policy_class(
             self.observation_space, self.action_space, self.lr_schedule, n_agents=d["n_seats"],
             state_dim=d["state_dim"], hidden_dim=self.hidden_dim, mixer_embed_dim=self.mixer_embed_dim,
