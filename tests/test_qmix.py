@@ -11,7 +11,7 @@ from safetensors.torch import load_file
 
 from sb3_diffrew.algos import default_hyperparams, load_model_file
 from sb3_diffrew.persistence import UnsafeOrUnreadableModel, save_model
-from sb3_diffrew.qmix import QMIX, QMixer
+from sb3_diffrew.qmix import QMIX, QMixer, QMIXPolicy
 
 K, D, S, A = 4, 6, 10, 9
 
@@ -40,9 +40,9 @@ def synthetic_batch(seed: int = 0, b: int = 3, t: int = 5) -> dict[str, th.Tenso
             "filled": th.ones(b, t)}
 
 
-def small_qmix(**kwargs) -> QMIX:
+def small_qmix(policy="QMIXPolicy", **kwargs) -> QMIX:
     dims = {"n_seats": K, "obs_dim": D, "n_actions": A, "state_dim": S, "episode_steps": 5}
-    return QMIX("QMIXPolicy", None, dims=dims, seed=0, buffer_size=4, **kwargs)
+    return QMIX(policy, None, dims=dims, seed=0, buffer_size=4, **kwargs)
 
 
 def test_empty_slot_observations_change_neither_q_tot_nor_the_loss():
@@ -173,3 +173,26 @@ def test_learn_shows_sb3s_progress_bar_when_asked(capsys):
     model.learn(total_timesteps=2 * 2 * 6, progress_bar=True)
     assert model._episode_num == 6 and model._n_updates > 0
     assert "24/24" in capsys.readouterr().out
+
+
+class AllSeatsPolicy(QMIXPolicy):
+    """Runs the agent network on every seat, empty ones included (the reference path)."""
+
+    def q_sequences(self, agent, batch, hiddens=None, occupied_only=False):
+        return super().q_sequences(agent, batch, hiddens, occupied_only=False)
+
+
+@pytest.mark.parametrize("local_q_l1", [0.0, 0.1])
+def test_occupied_seats_only_give_the_same_loss_and_gradients(local_q_l1):
+    occupied = small_qmix(local_q_l1=local_q_l1)
+    every_seat = small_qmix(local_q_l1=local_q_l1, policy=AllSeatsPolicy)
+    every_seat.policy.load_state_dict(occupied.policy.state_dict())
+    batch = synthetic_batch(seed=2, b=4, t=7)
+    results = []
+    for model in (every_seat, occupied):
+        loss = model.loss(batch)
+        loss.backward()
+        results.append((loss.item(), [p.grad for p in model.policy.learned_parameters()]))
+    (full, g_full), (only, g_only) = results
+    assert only == pytest.approx(full, rel=1e-5)
+    assert all(th.allclose(a, b, atol=1e-6) for a, b in zip(g_full, g_only))

@@ -208,11 +208,13 @@ class QMIX(BaseAlgorithm):
         mixed = th.ones_like(active) if self.mix_padded_slots else active
         state = th.zeros_like(batch["state"]) if self.zero_state else batch["state"]
         hiddens: list = []
-        q_live = policy.q_sequences(policy.agent, batch, hiddens if self.local_q_l1 > 0 else None)
+        occupied_only = not self.mix_padded_slots  # empty seats' Q-values never count
+        q_live = policy.q_sequences(policy.agent, batch, hiddens if self.local_q_l1 > 0 else None,
+                                    occupied_only)
         chosen = th.gather(q_live[:, :-1], 3, batch["actions"].unsqueeze(-1)).squeeze(-1)
         q_tot = policy.mixer(chosen * mixed[:, :-1], state[:, :-1])
         with th.no_grad():
-            q_next = policy.q_sequences(policy.target_agent, batch)[:, 1:]
+            q_next = policy.q_sequences(policy.target_agent, batch, None, occupied_only)[:, 1:]
             avail = batch["avail"][:, 1:]
             if self.double_q:
                 best = q_live[:, 1:].detach().masked_fill(~avail, -th.inf).argmax(-1, keepdim=True)
