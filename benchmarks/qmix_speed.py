@@ -39,18 +39,19 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)  # as train.py's default
     cfg = HighwayConfig()
-    venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True)
-    model = TimedQMIX(venv, seed=0, device=args.device)
+    # copy 0 in this process, as train.py runs it
+    venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True, in_process=True)
+    model = TimedQMIX("QMIXPolicy", venv, seed=0, device=args.device)
     start = time.perf_counter()
     model.learn(total_timesteps=args.episodes * cfg.episode_steps * venv.n_seats)
     wall = time.perf_counter() - start
     venv.close()
     env_steps = model.num_timesteps / venv.n_seats
-    updates_per_s = model.n_updates / max(TimedQMIX.update_seconds, 1e-9)
+    updates_per_s = model._n_updates / max(TimedQMIX.update_seconds, 1e-9)
     # Steady state: every episode pays its env steps and one update.
-    collect = (wall - TimedQMIX.update_seconds) / model.episodes
+    collect = (wall - TimedQMIX.update_seconds) / model._episode_num
     per_episode = collect + 1.0 / updates_per_s
-    print(f"episodes={model.episodes} updates={model.n_updates} wall_s={wall:.1f}")
+    print(f"episodes={model._episode_num} updates={model._n_updates} wall_s={wall:.1f}")
     print(f"env_steps_per_s={env_steps / wall:.0f} updates_per_s={updates_per_s:.2f} "
           f"minutes_per_1000_episodes={1000 * per_episode / 60:.1f}")
 

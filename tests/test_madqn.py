@@ -59,3 +59,14 @@ def test_predict_never_picks_a_masked_action(deterministic):
         obs = np.concatenate([rng.normal(size=(2, 3)), masks], axis=1).astype(np.float32)
         actions, _ = model.predict(obs, deterministic=deterministic)
         assert masks_in(obs, 2)[np.arange(2), actions].all()
+
+
+def test_exploration_draws_uniformly_among_the_legal_actions():
+    from sb3_diffrew.algos.masks import random_legal_actions
+
+    np.random.seed(0)
+    masks = np.zeros((40_000, 9), dtype=bool)
+    masks[:, [0, 4, 7]] = True
+    counts = np.bincount(random_legal_actions(masks), minlength=9) / len(masks)
+    assert counts[[0, 4, 7]] == pytest.approx([1 / 3] * 3, abs=0.01)
+    assert counts.sum() == pytest.approx(counts[[0, 4, 7]].sum())  # nothing illegal

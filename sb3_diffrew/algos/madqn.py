@@ -23,7 +23,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from .appended_obs import AppendedObservation
-from .mappo import active_rows
+from .masks import active_rows, random_legal_actions
 
 
 class MaskInObservation(AppendedObservation):
@@ -128,16 +128,15 @@ class MADQN(DQN):
             return actions, state
         masks = masks_in(observation, int(self.action_space.n)).reshape(-1, int(self.action_space.n))
         actions = np.array(actions).reshape(-1)
-        for i in np.flatnonzero(np.random.rand(len(actions)) < self.exploration_rate):
-            actions[i] = np.random.choice(np.flatnonzero(masks[i]))
+        explore = np.random.random(len(actions)) < self.exploration_rate
+        actions[explore] = random_legal_actions(masks[explore])
         return actions.reshape(np.shape(observation)[:-1]), state
 
     def _sample_action(self, learning_starts: int, action_noise=None, n_envs: int = 1):
         if self.num_timesteps >= learning_starts:
             action, _ = self.predict(self._last_obs, deterministic=False)
             return action, action
-        masks = masks_in(self._last_obs, int(self.action_space.n))  # warm-up: random legal actions
-        action = np.array([np.random.choice(np.flatnonzero(m)) for m in masks])
+        action = random_legal_actions(masks_in(self._last_obs, int(self.action_space.n)))  # warm-up
         return action, action
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:

@@ -16,12 +16,9 @@ from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.buffers import MaskableRolloutBuffer, MaskableRolloutBufferSamples
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
+from .masks import active_rows
+
 MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
-
-
-def active_rows(action_masks: np.ndarray) -> np.ndarray:
-    """A slot is occupied at decision time iff more than one action was legal."""
-    return action_masks.reshape(len(action_masks), -1).sum(axis=1) > 1
 
 
 class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):

@@ -17,6 +17,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 
+from ..algos.masks import random_legal_actions
 from .buffer import EpisodeBuffer, EpisodeRecorder
 from .policies import QMIXPolicy, QMIXState
 
@@ -153,8 +154,7 @@ class QMIX(BaseAlgorithm):
         actions = q.argmax(-1)
         if not deterministic:
             explore = (np.random.random(active.shape) < self.epsilon) & active
-            for i, j in zip(*np.nonzero(explore)):
-                actions[i, j] = np.random.choice(np.flatnonzero(masks[i, j]))
+            actions[explore] = random_legal_actions(masks[explore])
         return actions.reshape(-1), self.policy.next_state(actions, hidden, active)
 
     # --- learning ---------------------------------------------------------------------
