@@ -180,3 +180,23 @@ def test_a_seat_step_crosses_the_pipe_unchanged():
             assert np.isnan(back.team_reward) == np.isnan(out.team_reward)
     finally:
         env.close()
+
+
+def test_copy_zero_in_this_process_simulates_what_a_worker_does():
+    # train.py steps copy 0 in the learner process by default: same seed, same run.
+    def rollout(in_process: bool):
+        env = make_vec_env(CFG, "dr", n_envs=2, in_process=in_process)
+        env.seed(3)
+        out = [env.reset()]
+        try:
+            for t in range(40):
+                masks = env.action_masks()
+                actions = np.array([np.flatnonzero(m)[t % m.sum()] for m in masks])
+                obs, rewards, dones, _ = env.step(actions)
+                out += [obs, rewards, dones]
+        finally:
+            env.close()
+        return out
+
+    here, workers = rollout(True), rollout(False)
+    assert all(np.array_equal(a, b) for a, b in zip(here, workers))
