@@ -54,7 +54,8 @@ class SeatStep:
     acted: np.ndarray | None = None  # (M,) bool: the seats whose CAV acted (and got the reward)
 
     # A worker pickles one of these per step. The per-seat arrays travel as ONE float32
-    # buffer: eight small arrays took ~50 us a step to pickle and unpickle, one ~15 (measured).
+    # buffer: ~20 us a step to pickle and unpickle against ~26 for the fields one by one
+    # (benchmarks/step_costs.py).
     def __getstate__(self) -> tuple:
         m = len(self.rewards)
         acted = np.zeros(m, dtype=bool) if self.acted is None else self.acted

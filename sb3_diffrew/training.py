@@ -50,7 +50,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     skipped with a warning), a path continues from that checkpoint. Whatever fails after the
     env's workers started, they are closed; a failure inside ``learn()`` first writes a
     checkpoint. ``env_in_learner``: env copy 0 steps in this process while the workers step
-    the others (on 2 cores +5-10 % env steps/s, README); False: every copy in a worker."""
+    the others (faster on few cores, README's Benchmarks); False: every copy in a worker."""
     run_dir = Path(run_dir)
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)

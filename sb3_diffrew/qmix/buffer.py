@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from ..algos.masks import active_rows
+
 
 class EpisodeBuffer:
     """Ring buffer of episodes; step arrays have ``max_len`` rows, step-indexed inputs
@@ -87,18 +89,19 @@ class EpisodeRecorder:
 
     def _append_inputs(self, episode, obs, states, masks, c: int) -> None:
         rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+        avail = np.asarray(masks[rows], bool)
         episode["obs"].append(np.asarray(obs[rows], np.float32))
         episode["state"].append(states[c])
-        episode["avail"].append(np.asarray(masks[rows], bool))
-        episode["active"].append(np.asarray(masks[rows], bool).sum(-1) > 1)
+        episode["avail"].append(avail)
+        episode["active"].append(active_rows(avail))
 
-    def record(self, actions, rewards, masks, new_obs, new_states, new_masks,
+    def record(self, actions, rewards, new_obs, new_states, new_masks,
                infos) -> list[tuple[int, dict[str, np.ndarray]]]:
         """Add one vector step; returns (copy, episode arrays) for each copy whose episode ended."""
         ended = []
         for c, episode in enumerate(self.episodes):
             rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
-            active = np.asarray(masks[rows], bool).sum(-1) > 1
+            active = episode["active"][-1]  # the seats that held a vehicle at this decision
             episode["actions"].append(actions[rows])
             episode["reward"].append(float(rewards[rows][active][0]) if active.any() else 0.0)
             self._append_inputs(episode, new_obs, new_states, new_masks, c)

@@ -161,6 +161,8 @@ class QMIX(BaseAlgorithm):
     def learn(self, total_timesteps: int, callback=None, log_interval: int = 1,
               tb_log_name: str = "QMIX", reset_num_timesteps: bool = True,
               progress_bar: bool = False) -> QMIX:
+        """SB3's ``learn``; ``log_interval`` is accepted for SB3's signature (QMIX logs once per
+        finished episode)."""
         total_timesteps, callback = self._setup_learn(total_timesteps, callback, reset_num_timesteps,
                                                       tb_log_name, progress_bar)
         callback.on_training_start(locals(), globals())
@@ -175,8 +177,7 @@ class QMIX(BaseAlgorithm):
             new_obs, rewards, dones, infos = env.step(actions)
             self.num_timesteps += env.num_envs
             new_masks = env.action_masks()
-            ended = recorder.record(actions, rewards, masks, new_obs, env.global_states(),
-                                    new_masks, infos)
+            ended = recorder.record(actions, rewards, new_obs, env.global_states(), new_masks, infos)
             starts = np.zeros(env.num_envs, dtype=bool)
             for c, episode in ended:
                 self._finish_episode(episode)

@@ -1,0 +1,102 @@
+"""Where one env copy's step and one PPO minibatch spend their time, in microseconds.
+
+    python benchmarks/step_costs.py [--steps 3000] [--penetration 0.5]
+
+1. A seated copy (``SeatedHighway``, DR) steps random legal actions in this process; its
+   layers are timed by wrapping them (the PettingZoo env's step, DR's team reward, the
+   seat bookkeeping); then the message a worker sends (``SeatStep``) is pickled and unpickled
+   as it is sent (one packed buffer) and as its fields travelled before (the instance dict).
+2. One PPO minibatch (256 samples, MAPPO's default network) with the lean ``SeatPolicy`` and
+   with sb3-contrib's ``MaskableActorCriticPolicy``, at 1 and 2 torch threads.
+Lines ``name=<us>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import time
+from collections import Counter
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+
+from envs.highway.config import HighwayConfig
+from envs.highway.highway import HighwayEnv
+from sb3_diffrew.algos.mappo import SeatPolicy
+from sb3_diffrew.rewards.wrappers import DifferentiatedReward
+from sb3_diffrew.seats import SeatedHighway
+
+
+def timed(owner, name: str, label: str, acc: Counter) -> None:
+    inner = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        out = inner(*args, **kwargs)
+        acc[label] += time.perf_counter() - start
+        return out
+
+    setattr(owner, name, wrapper)
+
+
+def seat_step_costs(steps: int, penetration: float) -> None:
+    acc: Counter = Counter()
+    timed(HighwayEnv, "step", "env_step_us", acc)
+    timed(DifferentiatedReward, "team_reward", "dr_reward_us", acc)
+    timed(SeatedHighway, "step", "seat_step_us", acc)
+    env = SeatedHighway(HighwayConfig(penetration=penetration), "dr", n_seats=8)
+    out, rng = env.reset(seed=0), np.random.default_rng(0)
+    for _ in range(steps):
+        out = env.step(np.array([rng.choice(np.flatnonzero(m)) for m in out.masks]))
+    env.close()
+    for label in ("seat_step_us", "env_step_us", "dr_reward_us"):
+        print(f"{label}={acc[label] / steps * 1e6:.1f}")
+    separate = dict(vars(out))  # what pickle sent before the packing: the fields one by one
+    for label, message in (("pipe_message_packed_us", out), ("pipe_message_separate_us", separate)):
+        start = time.perf_counter()
+        for _ in range(5000):
+            pickle.loads(pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL))
+        print(f"{label}={(time.perf_counter() - start) / 5000 * 1e6:.1f}")
+
+
+def minibatch_us(policy_class, threads: int, repeats: int = 200) -> float:
+    th.set_num_threads(threads)
+    policy = policy_class(spaces.Box(-np.inf, np.inf, (50,), np.float32), spaces.Discrete(9),
+                          lambda _: 3e-4, net_arch=[64, 64], optimizer_class=th.optim.RMSprop,
+                          optimizer_kwargs={"alpha": 0.99, "eps": 1e-5, "foreach": True})
+    obs, actions = th.randn(256, 50), th.randint(0, 9, (256,))
+    masks, advantages = th.rand(256, 9) > 0.3, th.randn(256)
+    masks[th.arange(256), actions] = True
+    total = 0.0
+    for i in range(repeats + 20):
+        start = time.perf_counter()
+        values, log_prob, entropy = policy.evaluate_actions(obs, actions, action_masks=masks)
+        ratio = th.exp(log_prob - log_prob.detach())
+        loss = (-(advantages * ratio).mean() - 0.01 * entropy.mean()
+                + 0.5 * ((values.flatten() - advantages) ** 2).mean())
+        policy.optimizer.zero_grad()
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+        policy.optimizer.step()
+        if i >= 20:
+            total += time.perf_counter() - start
+    return total / repeats * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--penetration", type=float, default=0.5)
+    args = parser.parse_args()
+    seat_step_costs(args.steps, args.penetration)
+    for threads in (1, 2):
+        print(f"ppo_minibatch_lean_{threads}threads_us={minibatch_us(SeatPolicy, threads):.0f}")
+        print(f"ppo_minibatch_sb3contrib_{threads}threads_us="
+              f"{minibatch_us(MaskableActorCriticPolicy, threads):.0f}")
+
+
+if __name__ == "__main__":
+    main()
