@@ -163,3 +163,94 @@ def test_lean_policy_gives_sb3_contribs_values_log_probs_and_entropy():
     assert th.equal(lean(obs, deterministic=True, action_masks=masks)[0], greedy)
     ref_values, ref_log_prob, _ = reference.evaluate_actions(obs, greedy, masks)
     assert th.allclose(values, ref_values, atol=1e-6) and th.allclose(log_prob, ref_log_prob, atol=1e-6)
+
+
+def test_numpy_rollout_step_samples_the_policys_distribution_with_its_values_and_log_probs():
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.mappo import SeatPolicy
+
+    obs_space, act_space = spaces.Box(-np.inf, np.inf, (7,), np.float32), spaces.Discrete(9)
+    policy = SeatPolicy(obs_space, act_space, lambda _: 1e-3, net_arch=[16, 16])
+    policy.refresh_numpy_nets()
+    assert policy._numpy_nets is not None  # the NumPy path, not the fallback, is under test
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(64, 7)).astype(np.float32)
+    masks = rng.random((64, 9)) > 0.4
+    masks[:, 4] = True
+    th.manual_seed(0)
+    actions, values, log_prob = policy.rollout_step(obs, masks)
+    assert masks[np.arange(64), actions].all()
+    ref_values, ref_log_prob, _ = policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(actions),
+                                                          th.as_tensor(masks))
+    assert th.allclose(values, ref_values, atol=1e-5) and th.allclose(log_prob, ref_log_prob, atol=1e-5)
+    # One row drawn 20,000 times: the frequencies are the masked softmax's probabilities.
+    row = np.repeat(obs[:1], 20_000, axis=0)
+    drawn = policy.rollout_step(row, np.repeat(masks[:1], 20_000, axis=0))[0]
+    with th.no_grad():
+        dist = policy.get_distribution(th.as_tensor(obs[:1]), action_masks=masks[:1])
+    probs = dist.distribution.probs[0].numpy()
+    freq = np.bincount(drawn, minlength=9) / len(drawn)
+    assert np.abs(freq - probs).max() < 0.015 and freq[~masks[0]].sum() == 0
+    # The same torch seed gives the same draws; the rollout's greedy fallback is never used.
+    th.manual_seed(1)
+    first = policy.rollout_step(obs, masks)[0]
+    th.manual_seed(1)
+    assert np.array_equal(first, policy.rollout_step(obs, masks)[0])
+    # After an optimiser step the views follow the parameters.
+    policy.optimizer.zero_grad()
+    policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(actions), th.as_tensor(masks))[0].sum().backward()
+    policy.optimizer.step()
+    new_values = policy.rollout_step(obs, masks)[1]
+    assert th.allclose(new_values, policy.predict_values(th.as_tensor(obs)).detach(), atol=1e-5)
+    assert not th.allclose(new_values, values, atol=1e-4)
+
+
+def test_reordered_rollout_loop_stores_what_sb3_contribs_loop_stores():
+    """MAPPO stores a step while the workers step the next one; with the torch forward (the
+    NumPy pass samples differently), its buffer equals sb3-contrib's, time-limit bootstrap
+    and episode starts included."""
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_diffrew.vec_env import make_vec_env
+
+    buffers = []
+    for loop in (MAPPO.collect_rollouts, MaskablePPO.collect_rollouts):
+        env = make_vec_env(HighwayConfig(penetration=0.5, episode_steps=15), "dr", n_envs=1,
+                           n_seats=4, in_process=True)
+        try:
+            model = MAPPO("MlpPolicy", env, n_steps=40, batch_size=16, seed=3, device="cpu")
+            model.policy.refresh_numpy_nets = lambda: None  # the torch forward, as sb3-contrib's
+            model.set_logger(configure(None, []))
+            total, callback = model._setup_learn(40, CallbackList([]))
+            loop(model, env, callback, model.rollout_buffer, 40)
+            buf = model.rollout_buffer
+            buffers.append({k: getattr(buf, k).copy() for k in (
+                "observations", "actions", "rewards", "episode_starts", "values", "log_probs",
+                "advantages", "returns", "action_masks")} | {"steps": model.num_timesteps})
+        finally:
+            env.close()
+    ours, theirs = buffers
+    assert ours["episode_starts"][1:].any()  # an episode's end lies inside the rollout
+    for key in ours:
+        assert np.array_equal(ours[key], theirs[key]) or np.allclose(ours[key], theirs[key], atol=1e-6), key
+
+
+def test_numpy_rollout_step_of_the_central_critic_reads_the_actors_part_only():
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.central_critic import CentralCriticPolicy
+
+    policy = CentralCriticPolicy(spaces.Box(-np.inf, np.inf, (7,), np.float32), spaces.Discrete(9),
+                                 lambda _: 1e-3, net_arch=[16], actor_dim=4)
+    policy.refresh_numpy_nets()
+    assert policy._numpy_nets is not None
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(32, 7)).astype(np.float32)
+    masks = rng.random((32, 9)) > 0.4
+    masks[:, 4] = True
+    actions, values, log_prob = policy.rollout_step(obs, masks)
+    ref_values, ref_log_prob, _ = policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(actions),
+                                                          th.as_tensor(masks))
+    assert th.allclose(values, ref_values, atol=1e-5) and th.allclose(log_prob, ref_log_prob, atol=1e-5)

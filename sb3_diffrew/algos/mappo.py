@@ -15,6 +15,12 @@ import torch as th
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.buffers import MaskableRolloutBuffer, MaskableRolloutBufferSamples
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
+from sb3_contrib.common.maskable.utils import get_action_masks
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
+from stable_baselines3.common.utils import obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
 
 from .masks import active_rows
 
@@ -85,6 +91,53 @@ class SeatPolicy(MaskableActorCriticPolicy):
             actions = th.multinomial(log_p.exp(), 1, True).squeeze(-1)
         return actions, self.value_net(latent_vf), log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
+    def rollout_step(self, obs: np.ndarray, action_masks: np.ndarray
+                     ) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
+        """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
+
+        At 32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1: this pass takes ~35 us
+        against ~140 for ``forward`` (``benchmarks/step_costs.py``). The weights are views of
+        the parameters, refreshed per rollout, and the uniforms come from torch's generator,
+        so a seed still fixes the run. Networks it cannot mirror (a features extractor other
+        than flatten, activations other than tanh/ReLU) go through ``forward``."""
+        if self._numpy_nets is None:
+            with th.no_grad():
+                actions, values, log_p = self(th.as_tensor(obs), action_masks=action_masks)
+            return actions.numpy(), values, log_p
+        actor_dim, pi, vf, (w_a, b_a), (w_v, b_v) = self._numpy_nets
+        x = obs.reshape(len(obs), -1)
+        logits = _mlp(pi, x[:, :actor_dim]) @ w_a + b_a
+        logits[~action_masks.reshape(logits.shape)] = MASKED_LOGIT
+        logits -= logits.max(axis=1, keepdims=True)
+        log_p = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
+        # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws).
+        cdf = np.exp(log_p).cumsum(axis=1)
+        uniforms = th.rand(len(x), 1, dtype=th.float64).numpy() * cdf[:, -1:]
+        actions = np.minimum((cdf < uniforms).sum(axis=1), logits.shape[1] - 1)
+        actions = np.where(action_masks.reshape(logits.shape)[np.arange(len(x)), actions], actions,
+                           log_p.argmax(axis=1))  # a float tie at a masked edge: never illegal
+        values = _mlp(vf, x) @ w_v + b_v
+        return (actions, th.from_numpy(values.astype(np.float32)),
+                th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
+
+    def refresh_numpy_nets(self) -> None:
+        """Views of the current parameters for ``rollout_step`` (None: it uses ``forward``)."""
+        self._numpy_nets = None
+        extractors = (self.features_extractor, self.pi_features_extractor, self.vf_features_extractor)
+        # MlpExtractor, or the central critic's split (the actor reads the first actor_dim)
+        actor_dim = getattr(self.mlp_extractor, "actor_dim", None)
+        if (not all(type(e) is FlattenExtractor for e in extractors) or self.device.type != "cpu"
+                or (type(self.mlp_extractor) is not MlpExtractor and actor_dim is None)):
+            return
+        nets = [_numpy_layers(self.mlp_extractor.policy_net), _numpy_layers(self.mlp_extractor.value_net)]
+        if None in nets:
+            return
+        heads = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy())
+                 for lin in (self.action_net, self.value_net)]
+        self._numpy_nets = (actor_dim, *nets, *heads)
+
+    _numpy_nets = None
+
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,
                          action_masks: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         latent_pi, latent_vf = self._latents(obs)
@@ -96,8 +149,38 @@ class SeatPolicy(MaskableActorCriticPolicy):
         return self.value_net(latent_vf), log_prob, -p_log_p.sum(-1)
 
 
+def _numpy_layers(net: th.nn.Sequential) -> list | None:
+    """(W^T, b) views and activation names of an MLP of Linear/Tanh/ReLU, else None."""
+    layers = []
+    for module in net:
+        if isinstance(module, th.nn.Linear):
+            layers.append((module.weight.detach().numpy().T, module.bias.detach().numpy()))
+        elif isinstance(module, (th.nn.Tanh, th.nn.ReLU)):
+            layers.append(type(module).__name__)
+        else:
+            return None
+    return layers
+
+
+def _mlp(layers: list, x: np.ndarray) -> np.ndarray:
+    for layer in layers:
+        if layer == "Tanh":
+            x = np.tanh(x)
+        elif layer == "ReLU":
+            x = np.maximum(x, 0.0)
+        else:
+            x = x @ layer[0] + layer[1]
+    return x
+
+
 class MAPPO(MaskablePPO):
-    """MaskablePPO trained on occupied-slot samples only (see the module docstring)."""
+    """MaskablePPO trained on occupied-slot samples only (see the module docstring).
+
+    Its rollout loop is sb3-contrib 2.9's ``collect_rollouts`` with one change of order: a
+    step is stored (buffer, callbacks, the time-limit bootstrap) while the env workers step
+    the next one, instead of before sending them its actions. The buffer, the callbacks and
+    the learning are the same; the learner's bookkeeping no longer leaves the workers idle.
+    """
 
     policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
 
@@ -108,3 +191,55 @@ class MAPPO(MaskablePPO):
     def train(self) -> None:
         super().train()
         self.logger.record("train/occupied_sample_share", self.rollout_buffer.active_share)
+
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer: RolloutBuffer,
+                         n_rollout_steps: int, use_masking: bool = True) -> bool:
+        assert self._last_obs is not None, "No previous observation was provided"
+        self.policy.set_training_mode(False)
+        self.policy.refresh_numpy_nets()
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        pending = None  # the step in flight's inputs, stored once its results are in
+        for n_steps in range(n_rollout_steps + 1):
+            if n_steps < n_rollout_steps:
+                masks = get_action_masks(env)
+                actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
+                env.step_async(actions)  # the workers step while the last step is stored
+            if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
+                if n_steps < n_rollout_steps:
+                    env.step_wait()  # the step in flight is dropped, as if never taken
+                return False
+            if n_steps == n_rollout_steps:
+                break
+            pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs,
+                       masks, *env.step_wait())
+            self._last_obs, self._last_episode_starts = pending[6], pending[8]
+        with th.no_grad():  # the last observation's value; no action is taken from it
+            values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=self._last_episode_starts)
+        callback.on_rollout_end()
+        return True
+
+    def _store_step(self, callback, rollout_buffer, obs, episode_starts, actions, values, log_probs,
+                    action_masks, new_obs, rewards, dones, infos) -> bool:
+        """sb3-contrib's per-step bookkeeping: callbacks, the time-limit bootstrap, the buffer."""
+        self.num_timesteps += len(actions)  # env.num_envs
+        callback.update_locals({"infos": infos, "dones": dones, "rewards": rewards,
+                                "new_obs": new_obs, "actions": actions, "values": values,
+                                "log_probs": log_probs})
+        if not callback.on_step():
+            return False
+        self._update_info_buffer(infos, dones)
+        # A seat truncated by the time limit: bootstrap with its terminal observation's value
+        # (SB3 issue #633), all such seats in one forward pass.
+        cut = [i for i in np.flatnonzero(dones) if infos[i].get("TimeLimit.truncated", False)
+               and infos[i].get("terminal_observation") is not None]
+        if cut:
+            terminal = np.stack([infos[i]["terminal_observation"] for i in cut])
+            with th.no_grad():
+                terminal_values = self.policy.predict_values(obs_as_tensor(terminal, self.device))
+            rewards = rewards.copy()
+            rewards[cut] += self.gamma * terminal_values.cpu().numpy().ravel()
+        rollout_buffer.add(obs, actions.reshape(-1, 1), rewards, episode_starts, values, log_probs,
+                           action_masks=action_masks)
+        return True
