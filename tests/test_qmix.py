@@ -196,3 +196,57 @@ def test_occupied_seats_only_give_the_same_loss_and_gradients(local_q_l1):
     (full, g_full), (only, g_only) = results
     assert only == pytest.approx(full, rel=1e-5)
     assert all(th.allclose(a, b, atol=1e-6) for a, b in zip(g_full, g_only))
+
+
+def test_batched_layers_around_the_gru_give_the_step_by_step_q_values():
+    """q_sequences runs fc1 and the heads once over the batch; a plain loop of agent(x_t, h)
+    (the agent's own forward, memory reset where the seat was empty) gives the same Q."""
+    model = small_qmix(local_q_l1=0.1)
+    policy, batch = model.policy, synthetic_batch(seed=4, b=3, t=6)
+    obs, active, actions = batch["obs"], batch["active"], batch["actions"]
+    b, t1, k, _ = obs.shape
+    last_action = th.cat([th.full_like(actions[:, :1], -1), actions], dim=1)[:, :t1]
+    last_active = th.cat([th.zeros_like(active[:, :1]), active[:, :-1]], dim=1)
+    inputs = policy.agent_inputs(obs, last_action, last_active)
+    hidden, reference = th.zeros(b * k, policy.hidden_dim), []
+    with th.no_grad():
+        for t in range(t1):
+            q, hidden = policy.agent(inputs[:, t].reshape(b * k, -1),
+                                     hidden * last_active[:, t].reshape(-1, 1).float())
+            reference.append(q.view(b, k, -1))
+        reference = th.stack(reference, dim=1)
+        every_seat = policy.q_sequences(policy.agent, batch)
+        occupied = policy.q_sequences(policy.agent, batch, occupied_only=True)
+    assert th.allclose(every_seat, reference, atol=1e-6)
+    live = active.bool()
+    assert th.allclose(occupied[live], reference[live], atol=1e-6) and (occupied[~live] == 0).all()
+
+
+@pytest.mark.parametrize("options", [{}, {"local_q_l1": 0.1, "slot_id": True}])
+def test_numpy_decision_step_gives_the_agent_networks_q_values_and_memory(options):
+    """q_step runs the agent in NumPy on the CPU; two decisions in a row (memory carried,
+    reset where a seat was empty) match the torch agent's forward."""
+    model = small_qmix(**options)
+    policy, rng = model.policy, np.random.default_rng(5)
+    copies = 3
+    obs = rng.normal(size=(2, copies * K, D)).astype(np.float32)
+    masks = rng.random((2, copies * K, A)) > 0.3
+    masks[..., 0] = True
+    masks[0, :2] = np.eye(A, dtype=bool)[0]  # two empty seats at the first decision
+    hidden_t = th.zeros(copies * K, policy.hidden_dim)
+    last_action, last_active = np.full((copies, K), -1), np.zeros((copies, K), bool)
+    state = None
+    for step in range(2):
+        q, hidden, _, active = policy.q_step(obs[step], state, None, masks[step])
+        with th.no_grad():
+            inputs = policy.agent_inputs(th.as_tensor(obs[step]).reshape(copies, K, D),
+                                         th.as_tensor(last_action), th.as_tensor(last_active))
+            q_t, hidden_t = policy.agent(inputs.reshape(copies * K, -1),
+                                         hidden_t * th.as_tensor(last_active.reshape(-1, 1)).float())
+        q_t = q_t.numpy().reshape(copies, K, A)
+        legal = masks[step].reshape(copies, K, A)
+        assert np.allclose(q[legal], q_t[legal], atol=1e-5) and np.isneginf(q[~legal]).all()
+        assert np.allclose(hidden, hidden_t.numpy(), atol=1e-5)
+        actions = q.argmax(-1)
+        state = policy.next_state(actions, hidden, active)
+        last_action, last_active = state[1], state[2]

@@ -14,8 +14,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-# (GRU memory (copies * seats, hidden), last action (copies, seats), last occupied (copies, seats))
-QMIXState = tuple[th.Tensor, np.ndarray, np.ndarray]
+# (GRU memory (copies * seats, hidden): NumPy on the CPU, a tensor elsewhere; last action
+# (copies, seats); last occupied (copies, seats))
+QMIXState = tuple[np.ndarray | th.Tensor, np.ndarray, np.ndarray]
 
 
 class RNNAgent(nn.Module):
@@ -34,8 +35,51 @@ class RNNAgent(nn.Module):
 
     def forward(self, inputs: th.Tensor, hidden: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         h = self.rnn(F.relu(self.fc1(inputs)), hidden)
+        return self.q_values(h), h
+
+    def q_values(self, h: th.Tensor) -> th.Tensor:
+        """Q over actions from GRU states (any leading shape)."""
         q = self.fc2(h)
-        return (q if self.local is None else q + self.local(h)), h
+        return q if self.local is None else q + self.local(h)
+
+
+def _gru_runs(cell: nn.GRUCell, x: th.Tensor, computed: th.Tensor, last_active: th.Tensor) -> th.Tensor:
+    """GRU states (B, T, K, H) of ``cell`` over inputs x (B, T, K, H_in), step by step per
+    seat, where ``computed`` (B, T, K); zero elsewhere. The memory starts from zero at a
+    seat's first computed step and wherever ``last_active`` is False (the decision before
+    held no vehicle). The runs of computed steps between two such starts are laid out as a
+    packed sequence, longest first, so the loop over time is two ops a step instead of ~8
+    for indexing every seat's rows (measured: see README, QMIX's update)."""
+    b, t1, k, _ = x.shape
+    by_seat = computed.transpose(1, 2).reshape(b * k, t1)  # seat-major, time-minor
+    seat, time = by_seat.nonzero(as_tuple=True)
+    fresh = ~last_active.transpose(1, 2).reshape(b * k, t1)[seat, time]
+    prev = th.cat([seat.new_full((1,), -1), seat[:-1]]), th.cat([time.new_full((1,), -2), time[:-1]])
+    starts = fresh | (seat != prev[0]) | (time != prev[1] + 1)
+    run = th.cumsum(starts.long(), 0) - 1
+    first = th.nonzero(starts).squeeze(-1)
+    position = th.arange(len(run), device=x.device) - first[run]
+    hidden = x.new_zeros(b * k, t1, cell.hidden_size)
+    if len(first):
+        # The packed layout without padding: step p holds the runs longer than p, longest
+        # first, so a run's row at step p is (rows of steps < p) + its rank by length.
+        lengths = th.bincount(run)
+        rank = th.empty_like(lengths)
+        rank[th.argsort(lengths, descending=True, stable=True)] = th.arange(len(lengths), device=x.device)
+        steps = th.arange(int(lengths.max()), device=x.device)
+        batch_sizes = (lengths.unsqueeze(0) > steps.unsqueeze(1)).sum(1)
+        row = (th.cumsum(batch_sizes, 0) - batch_sizes)[position] + rank[run]
+        x_seat = x.transpose(1, 2).reshape(b * k, t1, -1)
+        data = x.new_zeros(len(run), x.shape[-1]).index_put((row,), x_seat[seat, time])
+        # Step p's rows are the first batch_sizes[p] of step p-1's: two ops a step. split()
+        # (not slicing) keeps the backward one concatenation instead of a zero-filled
+        # gradient of the whole input per step.
+        states, h = [], data.new_zeros(int(batch_sizes[0]), cell.hidden_size)
+        for x_p, n in zip(data.split(batch_sizes.tolist()), batch_sizes.tolist()):
+            h = cell(x_p, h[:n])
+            states.append(h)
+        hidden = hidden.index_put((seat, time), th.cat(states)[row])
+    return hidden.view(b, k, t1, -1).transpose(1, 2)
 
 
 class QMixer(nn.Module):
@@ -125,31 +169,25 @@ class QMIXPolicy(BasePolicy):
     def q_sequences(self, agent: RNNAgent, batch: dict[str, th.Tensor],
                     hiddens: list | None = None, occupied_only: bool = False) -> th.Tensor:
         """Per-seat Q over a batch of episodes: (B, T+1, K, A); the GRU states into
-        ``hiddens`` if given. ``occupied_only``: run the agent on the seats that hold a vehicle
+        ``hiddens`` if given. ``occupied_only``: run the GRU on the seats that hold a vehicle
         only (empty seats get Q = 0 and a zero memory): the same loss wherever empty seats are
         kept out of the mixer, since an empty seat's memory is reset before its next vehicle,
-        at ~45 % of the cost at the default density (measured)."""
+        at ~45 % of the cost at the default density (measured).
+
+        The same values as ``agent(x_t, h)`` step by step, in far fewer ops: the layers before
+        and after the GRU run once over the batch, and the GRU once over each seat's runs of
+        decisions (``_gru_runs``)."""
         obs, active, actions = batch["obs"], batch["active"], batch["actions"]
         b, t1, k, _ = obs.shape
         last_action = th.cat([th.full_like(actions[:, :1], -1), actions], dim=1)[:, :t1]
         last_active = th.cat([th.zeros_like(active[:, :1]), active[:, :-1]], dim=1)
-        inputs = self.agent_inputs(obs, last_action, last_active)
-        hidden = th.zeros(b * k, self.hidden_dim, device=self.device)
-        out = []
-        for t in range(t1):
-            h_in = hidden * last_active[:, t].reshape(-1, 1).float()
-            x_t = inputs[:, t].reshape(b * k, -1)
-            if occupied_only:
-                rows = active[:, t].reshape(-1).nonzero().squeeze(-1)
-                q_rows, h_rows = agent(x_t[rows], h_in[rows])
-                q = q_rows.new_zeros(b * k, q_rows.shape[-1]).index_copy(0, rows, q_rows)
-                hidden = h_rows.new_zeros(b * k, self.hidden_dim).index_copy(0, rows, h_rows)
-            else:
-                q, hidden = agent(x_t, h_in)
-            out.append(q.view(b, k, -1))
-            if hiddens is not None:
-                hiddens.append(hidden.view(b, k, -1))
-        return th.stack(out, dim=1)
+        x = F.relu(agent.fc1(self.agent_inputs(obs, last_action, last_active)))  # (B, T+1, K, H)
+        computed = active.bool() if occupied_only else th.ones_like(active, dtype=th.bool)
+        h_all = _gru_runs(agent.rnn, x, computed, last_active.bool())
+        if hiddens is not None:
+            hiddens.extend(h_all.unbind(1))
+        q = agent.q_values(h_all)
+        return q * active.unsqueeze(-1) if occupied_only else q
 
     def q_step(self, observation: np.ndarray, state: QMIXState | None,
                episode_start: np.ndarray | None, action_masks: np.ndarray | None):
@@ -162,20 +200,57 @@ class QMIXPolicy(BasePolicy):
                  else np.asarray(action_masks, bool).reshape(c, k, n_act))
         active = masks.sum(-1) > 1  # an empty seat has one legal action
         if state is None:
-            state = (th.zeros(c * k, self.hidden_dim, device=self.device),
+            state = (np.zeros((c * k, self.hidden_dim), np.float32) if self.device.type == "cpu"
+                     else th.zeros(c * k, self.hidden_dim, device=self.device),
                      np.full((c, k), -1), np.zeros((c, k), bool))
         hidden, last_action, last_active = state
         if episode_start is not None:
             last_active = last_active & ~np.asarray(episode_start, bool).reshape(c, k)
-        keep = th.as_tensor(last_active.reshape(-1, 1), dtype=th.float32, device=self.device)
-        with th.no_grad():
-            inputs = self.agent_inputs(th.as_tensor(obs, device=self.device),
-                                       th.as_tensor(last_action, device=self.device),
-                                       th.as_tensor(last_active, device=self.device))
-            q, hidden = self.agent(inputs.reshape(c * k, -1), hidden * keep)
-        q = q.cpu().numpy().reshape(c, k, n_act)
+        if self.device.type == "cpu":
+            q, hidden = self._numpy_agent_step(obs, last_action, last_active, hidden)
+        else:
+            keep = th.as_tensor(last_active.reshape(-1, 1), dtype=th.float32, device=self.device)
+            with th.no_grad():
+                inputs = self.agent_inputs(th.as_tensor(obs, device=self.device),
+                                           th.as_tensor(last_action, device=self.device),
+                                           th.as_tensor(last_active, device=self.device))
+                q, hidden = self.agent(inputs.reshape(c * k, -1),
+                                       th.as_tensor(hidden, device=self.device) * keep)
+            q = q.cpu().numpy()
+        q = q.reshape(c, k, n_act)
         q[~masks] = -np.inf
         return q, hidden, masks, active
+
+    def _numpy_agent_step(self, obs: np.ndarray, last_action: np.ndarray, last_active: np.ndarray,
+                          hidden: np.ndarray | th.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """The agent's forward (fc1, ReLU, GRUCell, Q heads) for one decision, in NumPy: at
+        32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1 (~4x faster, measured).
+        The weights are views of the parameters, so they are always the current ones."""
+        def view(p: th.Tensor) -> np.ndarray:
+            return p.detach().numpy()
+
+        agent, n = self.agent, obs.shape[0] * obs.shape[1]
+        onehot = np.eye(self.n_actions, dtype=np.float32)[np.maximum(last_action, 0)]
+        parts = [obs, onehot * last_active[..., None]]
+        if self.slot_id:
+            ids = np.eye(self.n_agents, dtype=np.float32)
+            parts.append(np.broadcast_to(ids, (*obs.shape[:2], self.n_agents)))
+        x = np.concatenate(parts, axis=-1).reshape(n, -1)
+        x = np.maximum(x @ view(agent.fc1.weight).T + view(agent.fc1.bias), 0.0)
+        h = (hidden.cpu().numpy() if isinstance(hidden, th.Tensor) else hidden) \
+            * last_active.reshape(n, 1)
+        rnn = agent.rnn  # torch's GRUCell: gates [r, z, n]; n = tanh(x_n + r * (W_hn h + b_hn))
+        gx = x @ view(rnn.weight_ih).T + view(rnn.bias_ih)
+        gh = h @ view(rnn.weight_hh).T + view(rnn.bias_hh)
+        d = self.hidden_dim
+        r = 1.0 / (1.0 + np.exp(-(gx[:, :d] + gh[:, :d])))
+        z = 1.0 / (1.0 + np.exp(-(gx[:, d:2 * d] + gh[:, d:2 * d])))
+        cand = np.tanh(gx[:, 2 * d:] + r * gh[:, 2 * d:])
+        h = ((1.0 - z) * cand + z * h).astype(np.float32)
+        q = h @ view(agent.fc2.weight).T + view(agent.fc2.bias)
+        if agent.local is not None:
+            q = q + h @ view(agent.local.weight).T + view(agent.local.bias)
+        return q, h
 
     @staticmethod
     def next_state(actions: np.ndarray, hidden: th.Tensor, active: np.ndarray) -> QMIXState:
