@@ -54,7 +54,7 @@ class MetricsAccumulator:
     def add_step(self, record: dict[str, Any]) -> None:
         road_v = record["road_v"]
         if len(road_v):
-            self.speed_sum += float(np.mean(road_v))
+            self.speed_sum += float(road_v.sum()) / len(road_v)  # not np.mean: ~4 us a step
             self.speed_steps += 1
         n = len(record["slots"])
         if n:

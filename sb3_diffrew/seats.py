@@ -232,7 +232,7 @@ class SeatedHighway:
         self._metrics.add_step(record)
         self._steps += 1
         names = self.base.possible_agents
-        acting = [names[k] for k in record["slots"]]
+        acting = [names[k] for k in record["slots"].tolist()]  # ints, not numpy scalars
         seated = sum(1 for a in acting if a in self._seat_of)
         self._seated_steps += seated
         self._unseated_steps += len(acting) - seated

@@ -52,7 +52,8 @@ class TeamRewardWrapper(BaseParallelWrapper):
         total = float(sum(components.values()))
         own = self.agent_rewards(record, components)
         names = self.env.unwrapped.possible_agents
-        for i, k in enumerate(record["slots"]):
+        own = own.tolist() if own is not None else None
+        for i, k in enumerate(record["slots"].tolist()):  # ints, not numpy scalars
             agent = names[k]
             rewards[agent] = total if own is None else float(own[i])
             infos[agent]["reward_components"] = components
@@ -187,18 +188,19 @@ class DifferentiatedReward(TeamRewardWrapper):
         )
         road_v = record["road_v"]
         norm = c.dr_flow_norm or self._speed_limit
-        r_flow = (float(np.sum(road_v)) if c.dr_flow == "sum" else
-                  float(np.mean(road_v)) if len(road_v) else 0.0) / norm
+        flow_sum = float(road_v.sum())  # array methods: np.sum's dispatch costs more here
+        r_flow = (flow_sum if c.dr_flow == "sum" else
+                  flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
         self._own = w1 * r_a + w2 * r_p + c.dr_arrival * arrived  # each CAV's own terms
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         return {
-            "action": w1 * float(np.sum(r_a)) / per_cav,
-            "position": w2 * float(np.sum(r_p)) / per_cav,
+            "action": w1 * float(r_a.sum()) / per_cav,
+            "position": w2 * float(r_p.sum()) / per_cav,
             "flow": w3 * r_flow,
             "safety": w4 * self._safety(record),
             # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
-            "arrival": c.dr_arrival * float(np.sum(arrived) if c.dr_team else np.mean(arrived)),
+            "arrival": c.dr_arrival * float(arrived.sum() if c.dr_team else arrived.mean()),
         }
 
     def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
