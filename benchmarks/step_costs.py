@@ -3,8 +3,9 @@
     python benchmarks/step_costs.py [--steps 3000] [--penetration 0.5]
 
 1. A seated copy (``SeatedHighway``, DR) steps random legal actions in this process; its
-   layers are timed by wrapping them (the PettingZoo env's step, DR's team reward, the
-   seat bookkeeping); then the message a worker sends (``SeatStep``) is pickled and unpickled
+   layers are timed by wrapping them (the env's step by slot, ``HighwayEnv.step_slots``, the
+   same simulation and record as the PettingZoo ``step`` without its dicts; DR's team
+   reward; the seat bookkeeping); then the message a worker sends (``SeatStep``) is pickled and unpickled
    as it is sent (one packed buffer) and as its fields travelled before (the instance dict).
 2. One PPO minibatch (256 samples, MAPPO's default network) with the lean ``SeatPolicy`` and
    with sb3-contrib's ``MaskableActorCriticPolicy``, at 1 and 2 torch threads.
@@ -44,7 +45,7 @@ def timed(owner, name: str, label: str, acc: Counter) -> None:
 
 def seat_step_costs(steps: int, penetration: float) -> None:
     acc: Counter = Counter()
-    timed(HighwayEnv, "step", "env_step_us", acc)
+    timed(HighwayEnv, "step_slots", "env_step_us", acc)
     timed(DifferentiatedReward, "team_reward", "dr_reward_us", acc)
     timed(SeatedHighway, "step", "seat_step_us", acc)
     env = SeatedHighway(HighwayConfig(penetration=penetration), "dr", n_seats=8)

@@ -86,6 +86,13 @@ Rewards
     ``road_v`` / ``road_cav`` (speed and type of every vehicle on the road), ``n_road``.
     Rewards and metrics never query SUMO.
 
+Stepping by slot (beyond PettingZoo)
+    ``env.step_slots({slot: action})`` is ``step`` without the per-agent dicts (agent
+    ``cav_k`` is slot ``k``): it returns a ``SlotStep`` (acting and live slots, their
+    observation and mask rows, exits, the rows of the slots that left) and sets the same
+    ``step_record``. The vector layer (``sb3_diffrew.seats``) steps the env this way;
+    ``step`` is built on it, and a test checks that both give the same run.
+
 Arguments
     Every field of :class:`envs.highway.config.HighwayConfig` is a keyword with the paper's
     default; bad values raise ``ValueError`` naming the parameter and the allowed range.

@@ -114,8 +114,8 @@ class SeatedHighway:
         self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
         self._episode_steps = env_config.episode_steps
         self._step_length = env_config.step_length
-        self._seat_of: dict[str, int] = {}  # agent (env slot) -> seat
-        self._occupant: list[str | None] = [None] * n_seats
+        self._seat_of: dict[int, int] = {}  # env slot (agent cav_k) -> seat
+        self._occupant: list[int | None] = [None] * n_seats
         self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
         self._empty_masks = np.tile(ONLY_KEEP_HOLD, (n_seats, 1))
         self._new_episode()
@@ -129,82 +129,93 @@ class SeatedHighway:
         self._inserted_at_start = (stats.get("cav_inserted", 0), stats.get("cav_uncontrolled", 0))
 
     # --- the two calls ------------------------------------------------------------------
+    # Seats are keyed by the env's slot k (agent ``cav_k``): the copy steps the env by slot
+    # (``HighwayEnv.step_slots``) and reads the rewards from the reward wrapper directly, the
+    # same step, record and rewards as the PettingZoo API without its per-agent dicts.
     def reset(self, seed: int | None = None, options: dict | None = None) -> SeatStep:
         if seed is not None:  # a new simulation: nobody holds a seat
             self._seat_of, self._occupant = {}, [None] * self.n_seats
-        obs, infos = self.env.reset(seed=seed, options=options)
+        self.env.reset(seed=seed, options=options)
         self._new_episode()
         self._cooling = set()
-        self._seat_new(obs)
-        return self._output(obs, infos, {}, {}, {}, {}, None)
+        self._seat_new(self.base._live_slots())
+        return self._output({}, {}, {}, {}, None)
 
     def step(self, actions: np.ndarray) -> SeatStep:
         """``actions``: one per seat; empty seats' actions are ignored."""
-        acting = {agent: int(actions[seat]) for agent, seat in self._seat_of.items()}
-        obs, rewards, terms, truncs, infos = self.env.step(acting)
-        self._account(rewards, infos)
-        end = self.base.episode_step >= self._episode_steps
-        rew = {seat: float(rewards.get(agent, 0.0)) for agent, seat in self._seat_of.items()}
+        base = self.base
+        out = base.step_slots({k: int(actions[seat]) for k, seat in self._seat_of.items()})
+        record = base.step_record
+        per_cav, components = self.env.rewards_of(record) if out.acting else ([], {})
+        reward_of = dict(zip(out.acting, per_cav))
+        self._account(out.acting, per_cav, components)
+        end = base.episode_step >= self._episode_steps
+        rew = {seat: reward_of.get(k, 0.0) for k, seat in self._seat_of.items()}
         acted = np.zeros(self.n_seats, dtype=bool)
         acted[list(rew)] = True
+        row_of = {k: i for i, k in enumerate(out.live)}
         terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
-        for agent, seat in list(self._seat_of.items()):
-            if not (terms.get(agent) or truncs.get(agent)):
+        for k, seat in list(self._seat_of.items()):
+            outcome = out.exits.get(k)
+            if not (outcome or out.truncate_all or outcome == ""):
                 continue
-            terminal_obs[seat], done_seats[seat] = obs[agent], bool(terms.get(agent))
-            if terms.get(agent):
-                exits[seat] = infos[agent].get("exit", "")
-            if not end or terms.get(agent):  # at the time limit vehicles keep their seats
-                del self._seat_of[agent]
+            i = row_of.get(k)
+            terminal_obs[seat] = out.obs[i] if i is not None else out.left_rows.get(k, base._zero_obs)
+            done_seats[seat] = bool(outcome)
+            if outcome:
+                exits[seat] = outcome
+            if not end or outcome:  # at the time limit vehicles keep their seats
+                del self._seat_of[k]
                 self._occupant[seat] = None
                 freed.add(seat)
         summary = None
         if end:
             summary = self._episode_summary()
-            obs, infos = self.env.reset()  # the traffic goes on; vehicles keep their seats
+            self.env.reset()  # the traffic goes on; vehicles keep their seats
             self._new_episode()
-            for agent in [a for a in self._seat_of if a not in obs]:  # gone in a SUMO restart
-                seat = self._seat_of.pop(agent)
+            live = set(base._live_slots())
+            for k in [k for k in self._seat_of if k not in live]:  # gone in a SUMO restart
+                seat = self._seat_of.pop(k)
                 self._occupant[seat] = None
                 freed.add(seat)
+            candidates = base._live_slots()
+        else:  # PettingZoo's order: the acting CAVs still on the road, then those that entered
+            candidates = [k for k in out.acting if k in row_of] + out.entered
         self._cooling = freed
-        self._seat_new(obs)
-        out = self._output(obs, infos, rew, done_seats, terminal_obs, exits, summary, end)
+        self._seat_new(candidates)
+        result = self._output(rew, done_seats, terminal_obs, exits, summary, end)
         # The first seated CAV's reward: the team reward (CR's centering reads it).
-        out.team_reward = next(iter(rew.values())) if rew else float("nan")
-        out.acted = acted
-        return out
+        result.team_reward = next(iter(rew.values())) if rew else float("nan")
+        result.acted = acted
+        return result
 
     # --- seats ----------------------------------------------------------------------------
-    def _seat_new(self, obs: dict[str, np.ndarray]) -> None:
-        """Give every live, unseated CAV the lowest free seat (not one freed this step)."""
+    def _seat_new(self, candidates: list[int]) -> None:
+        """Give every live, unseated CAV (slots ``candidates``, in order) the lowest free seat
+        (not one freed this step)."""
         if self.base.config.seat_order == "position":
-            self._seat_by_position(obs)
+            self._seat_by_position(candidates)
             return
-        live = set(self.base.agents)
-        waiting = [a for a in obs if a not in self._seat_of and a in live]
+        waiting = [k for k in candidates if k not in self._seat_of]
         if not waiting:
             return
         free = [s for s in range(self.n_seats) if self._occupant[s] is None and s not in self._cooling]
-        for agent, seat in zip(waiting, free):
-            self._seat_of[agent], self._occupant[seat] = seat, agent
+        for k, seat in zip(waiting, free):
+            self._seat_of[k], self._occupant[seat] = seat, k
 
-    def _seat_by_position(self, obs: dict[str, np.ndarray]) -> None:
+    def _seat_by_position(self, candidates: list[int]) -> None:
         """The authors' order: the live CAVs in seats 0, 1, ... by position, every step."""
-        base = self.base
-        live = sorted((a for a in obs if a in set(base.agents)),
-                      key=lambda a: base._x[base.agent_name_mapping[a]])[: self.n_seats]
-        self._seat_of = {agent: seat for seat, agent in enumerate(live)}
+        live = sorted(candidates, key=lambda k: self.base._x[k])[: self.n_seats]
+        self._seat_of = {k: seat for seat, k in enumerate(live)}
         self._occupant = [*live, *[None] * (self.n_seats - len(live))]
 
-    def _output(self, obs, infos, rew, done_seats, terminal_obs, exits, summary,
-                end: bool = False) -> SeatStep:
-        m = self.n_seats
+    def _output(self, rew, done_seats, terminal_obs, exits, summary, end: bool = False) -> SeatStep:
+        m, base = self.n_seats, self.base
         out_obs = np.zeros((m, self.obs_dim), dtype=np.float32)
         masks = self._empty_masks.copy()
-        for agent, seat in self._seat_of.items():
-            out_obs[seat] = obs[agent]
-            masks[seat] = infos[agent]["action_mask"]
+        for k, seat in self._seat_of.items():  # seated CAVs are live: their rows are current
+            out_obs[seat] = base._last_rows[k]
+            masks[seat] = base._last_masks[k]
         rewards = np.zeros(m, dtype=np.float32)
         for seat, r in rew.items():
             rewards[seat] = r
@@ -227,18 +238,15 @@ class SeatedHighway:
         return np.concatenate([per_seat.ravel(), traffic]).astype(np.float32)
 
     # --- episode accounting ---------------------------------------------------------------
-    def _account(self, rewards: dict, infos: dict) -> None:
-        record = self.base.step_record
-        self._metrics.add_step(record)
+    def _account(self, acting: list[int], per_cav: list[float], components: dict) -> None:
+        self._metrics.add_step(self.base.step_record)
         self._steps += 1
-        names = self.base.possible_agents
-        acting = [names[k] for k in record["slots"].tolist()]  # ints, not numpy scalars
-        seated = sum(1 for a in acting if a in self._seat_of)
+        seated = sum(1 for k in acting if k in self._seat_of)
         self._seated_steps += seated
         self._unseated_steps += len(acting) - seated
         if acting:  # the team's reward; with per-CAV credit, the mean over the CAVs
-            self._return += sum(float(rewards.get(a, 0.0)) for a in acting) / len(acting)
-            for name, value in infos[acting[0]].get("reward_components", {}).items():
+            self._return += sum(per_cav) / len(acting)
+            for name, value in components.items():
                 self._components[name] += value
 
     def _episode_summary(self) -> dict[str, Any]:

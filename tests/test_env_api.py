@@ -152,3 +152,44 @@ def test_action_masks_match_the_infos(make_env):
         for agent, mask in masks.items():
             assert (mask == infos[agent]["action_mask"]).all()
         *_, infos = env.step({a: 4 for a in env.agents})
+
+
+def test_step_by_slot_is_the_pettingzoo_step_without_its_dicts():
+    """The vector layer steps the env by slot; the same actions give the same simulation,
+    step record, observations, masks and endings as the PettingZoo step."""
+    from envs.highway.config import HighwayConfig
+    from envs.highway.highway import HighwayEnv
+
+    def run(by_slot: bool) -> list:
+        env = HighwayEnv(HighwayConfig(penetration=0.75, episode_steps=60))
+        rng, seen = np.random.default_rng(1), []
+        try:
+            _, infos = env.reset(seed=2)
+            for _ in range(150):
+                if not env.agents:
+                    _, infos = env.reset()
+                masks = env.action_masks()
+                actions = {a: int(rng.choice(np.flatnonzero(m))) for a, m in masks.items()}
+                if by_slot:
+                    out = env.step_slots({env.agent_name_mapping[a]: v for a, v in actions.items()})
+                    row = {k: i for i, k in enumerate(out.live)}
+                    step = {env.possible_agents[k]: (
+                        (out.obs[row[k]] if k in row else out.left_rows.get(k, env._zero_obs)).tolist(),
+                        bool(out.exits.get(k)), out.truncate_all or out.exits.get(k) == "",
+                        out.exits.get(k, "")) for k in out.acting}
+                    step |= {env.possible_agents[k]: (out.obs[row[k]].tolist(), False, False, "")
+                             for k in out.entered}
+                else:
+                    obs, _, terms, truncs, infos = env.step(actions)
+                    step = {a: (obs[a].tolist(), terms[a], truncs[a], infos[a].get("exit", ""))
+                            for a in obs}
+                record = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                          for k, v in env.step_record.items()}
+                seen.append((step, record, sorted(env.agents)))
+        finally:
+            env.close()
+        return seen
+
+    pettingzoo, slots = run(False), run(True)
+    assert any(s[0] and any(e for *_, e in s[0].values()) for s in pettingzoo)  # vehicles left
+    assert repr(pettingzoo) == repr(slots)  # exact floats, NaN gaps included

@@ -330,7 +330,7 @@ def test_position_seat_order_sorts_the_seats_by_position_every_step():
         for _ in range(30):
             env.step(np.full(env.n_seats, KEEP))
             seated = [a for a in env._occupant if a is not None]
-            xs = [env.base._x[env.base.agent_name_mapping[a]] for a in seated]
+            xs = [env.base._x[k] for k in seated]  # seats hold slots
             assert len(seated) >= 2 and xs == sorted(xs)
             assert env._occupant[: len(seated)] == seated  # the lowest seats, no holes
     finally:

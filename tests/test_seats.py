@@ -33,8 +33,8 @@ def test_a_seat_changes_vehicle_only_through_an_empty_decision():
                     assert out.terminated[seat] or out.truncated[seat]
                     assert not out.masks[seat].sum() > 1  # empty: one legal action
             reused += sum(a is None and b is not None for a, b in zip(before, after))
-            live = set(env.base.agents)
-            assert set(env._seat_of) <= live
+            live = {env.base.agent_name_mapping[a] for a in env.base.agents}
+            assert set(env._seat_of) <= live  # seats are keyed by slot
     finally:
         env.close()
     assert reused > 8  # seats are reused within episodes, not one vehicle per seat
@@ -47,11 +47,10 @@ def test_cavs_without_a_seat_are_counted_and_kept_in_lane():
         for out, _, _ in drive(env, 2 * env.base.config.episode_steps):
             if out.summary is not None:
                 summaries.append(out.summary)
-            unseated = set(env.base.agents) - set(env._seat_of)
+            unseated = {env.base.agent_name_mapping[a] for a in env.base.agents} - set(env._seat_of)
             rec = env.base.step_record
-            names = env.base.possible_agents
-            for k, action in zip(rec["slots"], rec["action"]):
-                if names[k] in unseated:
+            for k, action in zip(rec["slots"].tolist(), rec["action"]):
+                if k in unseated:
                     assert action == 4
     finally:
         env.close()
@@ -120,7 +119,7 @@ def test_sumo_restart_on_the_last_step_of_an_episode_frees_the_lost_vehicles_sea
         env.base._sumo.close()
         with pytest.warns(RuntimeWarning, match="restarting"):
             out = env.step(np.full(env.n_seats, 4))
-        assert set(env._seat_of) <= set(env.base.agents)
+        assert set(env._seat_of) <= {env.base.agent_name_mapping[a] for a in env.base.agents}
         assert out.truncated.all()
         env.step(np.full(env.n_seats, 4))  # the new simulation goes on
     finally:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -19,6 +19,19 @@ from .traffic import SumoTraffic
 
 KEEP_HOLD = 4  # action index of "keep speed, hold lane"
 ONLY_KEEP_HOLD = np.eye(9, dtype=bool)[KEEP_HOLD]
+
+
+class SlotStep(NamedTuple):
+    """One step by slot (``HighwayEnv.step_slots``); rows of ``obs``/``masks`` follow ``live``."""
+
+    acting: list[int]  # the slots that acted (held a vehicle before the step), ascending
+    live: list[int]  # the slots holding a vehicle after it, ascending
+    obs: np.ndarray  # (len(live), obs_dim) their observations
+    masks: np.ndarray  # (len(live), 9) their action masks
+    exits: dict[int, str]  # slot -> outcome of the vehicles that left ("": lost in a restart)
+    truncate_all: bool  # the episode's time limit: every acting slot is truncated
+    left_rows: dict[int, np.ndarray]  # the last observation of each slot before the step
+    entered: list[int]  # live slots whose CAV entered during the step (none at the limit)
 
 
 def _sumo_errors() -> tuple[type[BaseException], ...]:
@@ -102,8 +115,46 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
             raise TypeError(f"step() takes a dict agent -> action (PettingZoo's parallel API), "
                             f"not {type(actions).__name__}")
         acting = self._live_slots()
-        acts = self._validated_actions(actions, acting)
-        last_rows = self._last_rows  # a slot whose vehicle leaves keeps its last observation
+        out = self._advance(acting, self._validated_actions(actions, acting))
+        row_of = {k: i for i, k in enumerate(out.live)}
+        observations, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
+        for k in acting:
+            agent, i = self.possible_agents[k], row_of.get(k)
+            outcome = out.exits.get(k)
+            observations[agent] = out.obs[i] if i is not None else out.left_rows.get(k, self._zero_obs)
+            rewards[agent] = 0.0
+            terms[agent] = bool(outcome)  # a restart ends slots by truncation, outcome ""
+            truncs[agent] = out.truncate_all or outcome == ""
+            infos[agent] = self._slot_info(k, out.masks[i] if i is not None else ONLY_KEEP_HOLD)
+            if outcome:
+                infos[agent]["exit"] = outcome
+        for k in out.entered:  # CAVs that entered during this step
+            agent, i = self.possible_agents[k], row_of[k]
+            observations[agent], rewards[agent] = out.obs[i], 0.0
+            terms[agent] = truncs[agent] = False
+            infos[agent] = self._slot_info(k, out.masks[i])
+        return observations, rewards, terms, truncs, infos
+
+    def step_slots(self, actions: dict[int, int]) -> SlotStep:
+        """``step`` without PettingZoo's per-agent dicts, for vector layers: ``actions`` maps
+        a slot to an action index (slots not given keep speed and lane); the result says per
+        slot what ``step``'s dicts say per agent (the same simulation, record and rewards:
+        ``step`` is built on it). Agent ``cav_k`` is slot ``k``."""
+        self._require_started("step_slots()")
+        acting = self._live_slots()
+        index = {k: i for i, k in enumerate(acting)}
+        acts = [KEEP_HOLD] * len(acting)
+        for k, a in actions.items():
+            if not 0 <= a < 9:
+                raise ValueError(f"action {a!r} for slot {k} is outside Discrete(9): allowed is 0..8")
+            i = index.get(k)
+            if i is not None:
+                acts[i] = a
+        return self._advance(acting, acts)
+
+    def _advance(self, acting: list[int], acts: list[int]) -> SlotStep:
+        """Apply ``acts`` of the ``acting`` slots, step SUMO, observe, record the step."""
+        left_rows = self._last_rows  # a slot whose vehicle leaves keeps its last observation
         prev = ([self._x[k] for k in acting], [self._lane[k] for k in acting],
                 [self._v[k] for k in acting])
         goals = [self._goal[k] for k in acting]
@@ -121,31 +172,14 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         truncate_all = self.episode_step >= self.config.episode_steps
         live = self._live_slots()
         obs, masks = self._observe(live)
-        row_of = {k: i for i, k in enumerate(live)}
-        observations, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
-        for k in acting:
-            agent, i = self.possible_agents[k], row_of.get(k)
-            outcome = exits.get(k)
-            observations[agent] = obs[i] if i is not None else last_rows.get(k, self._zero_obs)
-            rewards[agent] = 0.0
-            terms[agent] = bool(outcome)  # a restart ends slots by truncation, outcome ""
-            truncs[agent] = truncate_all or outcome == ""
-            infos[agent] = self._slot_info(k, masks[i] if i is not None else ONLY_KEEP_HOLD)
-            if outcome:
-                infos[agent]["exit"] = outcome
-        if not truncate_all:
-            for k in live:
-                if k not in exits and k not in acting:  # a CAV that entered during this step
-                    agent, i = self.possible_agents[k], row_of[k]
-                    observations[agent], rewards[agent] = obs[i], 0.0
-                    terms[agent] = truncs[agent] = False
-                    infos[agent] = self._slot_info(k, masks[i])
+        was_acting = set(acting)
+        entered = [] if truncate_all else [k for k in live if k not in exits and k not in was_acting]
         self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided,
                                              goals, lost)
         self.agents = [] if truncate_all else [
             self.possible_agents[k] for k in live if k not in exits
         ]
-        return observations, rewards, terms, truncs, infos
+        return SlotStep(acting, live, obs, masks, exits, truncate_all, left_rows, entered)
 
     def _require_started(self, what: str) -> None:
         if self._sumo is None:

@@ -48,16 +48,22 @@ class TeamRewardWrapper(BaseParallelWrapper):
         record = self.env.unwrapped.step_record
         if len(record["slots"]) == 0:
             return obs, rewards, terms, truncs, infos
-        components = self.team_reward(record)
-        total = float(sum(components.values()))
-        own = self.agent_rewards(record, components)
+        per_cav, components = self.rewards_of(record)
         names = self.env.unwrapped.possible_agents
-        own = own.tolist() if own is not None else None
-        for i, k in enumerate(record["slots"].tolist()):  # ints, not numpy scalars
+        for k, reward in zip(record["slots"].tolist(), per_cav):  # ints, not numpy scalars
             agent = names[k]
-            rewards[agent] = total if own is None else float(own[i])
+            rewards[agent] = reward
             infos[agent]["reward_components"] = components
         return obs, rewards, terms, truncs, infos
+
+    def rewards_of(self, record: dict[str, Any]) -> tuple[list[float], Components]:
+        """The reward of each acting CAV (``record["slots"]`` order) and the step's components;
+        what ``step`` hands out, for vector layers that step the env by slot."""
+        components = self.team_reward(record)
+        own = self.agent_rewards(record, components)
+        if own is None:
+            return [float(sum(components.values()))] * len(record["slots"]), components
+        return [float(r) for r in own], components
 
     # Saved with checkpoints (CR's estimate); stateless rewards have nothing to save.
     def get_reward_state(self) -> dict[str, float]:
