@@ -70,3 +70,49 @@ def test_exploration_draws_uniformly_among_the_legal_actions():
     counts = np.bincount(random_legal_actions(masks), minlength=9) / len(masks)
     assert counts[[0, 4, 7]] == pytest.approx([1 / 3] * 3, abs=0.01)
     assert counts.sum() == pytest.approx(counts[[0, 4, 7]].sum())  # nothing illegal
+
+
+def test_batched_replay_add_writes_what_sb3s_add_writes_row_by_row():
+    from gymnasium import spaces
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    from sb3_diffrew.algos.madqn import ActiveSeatReplayBuffer
+
+    n_act, dim = 3, 4 + 3
+    obs_space, act_space = spaces.Box(-np.inf, np.inf, (dim,), np.float32), spaces.Discrete(n_act)
+    ours = ActiveSeatReplayBuffer(7, obs_space, act_space, device="cpu")
+    reference = ReplayBuffer(7, obs_space, act_space, device="cpu", n_envs=1)
+    rng = np.random.default_rng(0)
+    for _ in range(6):  # 6 x up to 4 occupied seats: the 7-row buffer wraps around
+        obs = rng.normal(size=(4, dim)).astype(np.float32)
+        occupied = rng.random(4) < 0.7
+        obs[:, -n_act:] = np.where(occupied[:, None], 1.0, np.eye(n_act)[1])  # empty: one action
+        next_obs = rng.normal(size=(4, dim)).astype(np.float32)
+        actions, rewards = rng.integers(0, n_act, 4), rng.normal(size=4).astype(np.float32)
+        dones = rng.random(4) < 0.3
+        infos = [{"TimeLimit.truncated": bool(d and rng.random() < 0.5)} for d in dones]
+        ours.add(obs, next_obs, actions, rewards, dones, infos)
+        for i in np.flatnonzero(occupied):
+            reference.add(obs[i:i + 1], next_obs[i:i + 1], actions[i:i + 1], rewards[i:i + 1],
+                          dones[i:i + 1], [infos[i]])
+    assert (ours.pos, ours.full) == (reference.pos, reference.full) and ours.full
+    for name in ActiveSeatReplayBuffer.ARRAYS:
+        assert np.array_equal(getattr(ours, name), getattr(reference, name)), name
+
+
+def test_numpy_greedy_actions_are_the_q_networks_legal_argmax():
+    from gymnasium import spaces
+
+    from sb3_diffrew.algos.madqn import MaskedDQNPolicy
+
+    n_act, dim = 9, 12 + 9
+    policy = MaskedDQNPolicy(spaces.Box(-np.inf, np.inf, (dim,), np.float32), spaces.Discrete(n_act),
+                             lambda _: 1e-3, net_arch=[16, 16])
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=(200, dim)).astype(np.float32)
+    masks = rng.random((200, n_act)) < 0.5
+    masks[:, 4] = True
+    obs[:, -n_act:] = masks
+    greedy = policy.greedy_actions(obs)
+    assert np.array_equal(greedy, policy.predict(obs, deterministic=True)[0])
+    assert masks[np.arange(200), greedy].all()

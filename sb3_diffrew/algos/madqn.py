@@ -24,6 +24,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from .appended_obs import AppendedObservation
 from .masks import active_rows, random_legal_actions
+from .numpy_mlp import numpy_layers, run_mlp
 
 
 class MaskInObservation(AppendedObservation):
@@ -62,7 +63,8 @@ class MaskedQNetwork(QNetwork):
 
 
 class MaskedDQNPolicy(DQNPolicy):
-    """DQNPolicy whose online and target networks are :class:`MaskedQNetwork`."""
+    """DQNPolicy whose online and target networks are :class:`MaskedQNetwork`; its greedy
+    actions for acting come from a NumPy pass of the online network (:mod:`.numpy_mlp`)."""
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Discrete, *args,
                  **kwargs) -> None:
@@ -70,6 +72,16 @@ class MaskedDQNPolicy(DQNPolicy):
         kwargs["features_extractor_kwargs"] = {
             "n_features": observation_space.shape[0] - int(action_space.n)}
         super().__init__(observation_space, action_space, *args, **kwargs)
+
+    def greedy_actions(self, observation: np.ndarray) -> np.ndarray:
+        """The legal action of highest Q of each row (the same as ``predict(obs, True)``)."""
+        layers = numpy_layers(self.q_net.q_net) if self.device.type == "cpu" else None
+        if layers is None:
+            return np.asarray(self.predict(observation, deterministic=True)[0])
+        obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.observation_space.shape[0])
+        n_actions = int(self.action_space.n)
+        q = run_mlp(layers, obs[:, : self.q_net.features_extractor.features_dim])
+        return np.where(obs[:, -n_actions:] > 0.5, q, -np.inf).argmax(axis=1)
 
     def make_q_net(self) -> MaskedQNetwork:
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)
@@ -89,9 +101,20 @@ class ActiveSeatReplayBuffer(ReplayBuffer):
         self.n_actions = int(action_space.n)
 
     def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:
-        for i in np.flatnonzero(active_rows(masks_in(obs, self.n_actions))):
-            super().add(obs[i:i + 1], next_obs[i:i + 1], action[i:i + 1], reward[i:i + 1],
-                        done[i:i + 1], [infos[i]])
+        """SB3's ``add`` of each occupied seat's transition, in seat order, in one write."""
+        rows = np.flatnonzero(active_rows(masks_in(obs, self.n_actions)))
+        if len(rows) > self.buffer_size:  # more seats than the buffer holds: the last ones
+            rows = rows[-self.buffer_size:]
+        at = (self.pos + np.arange(len(rows))) % self.buffer_size
+        self.observations[at, 0] = obs[rows]
+        self.next_observations[at, 0] = next_obs[rows]
+        self.actions[at, 0] = np.asarray(action).reshape(len(obs), self.action_dim)[rows]
+        self.rewards[at, 0] = np.asarray(reward)[rows]
+        self.dones[at, 0] = np.asarray(done)[rows]
+        if self.handle_timeout_termination:
+            self.timeouts[at, 0] = [infos[i].get("TimeLimit.truncated", False) for i in rows]
+        self.full = self.full or self.pos + len(rows) >= self.buffer_size
+        self.pos = (self.pos + len(rows)) % self.buffer_size
 
     ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -123,11 +146,10 @@ class MADQN(DQN):
                 action_masks: np.ndarray | None = None):
         """Greedy legal actions, or epsilon-greedy per seat; the masks are in the observation
         (``action_masks`` is accepted for a common interface and not needed)."""
-        actions, state = self.policy.predict(observation, state, episode_start, deterministic=True)
         if deterministic:
-            return actions, state
+            return self.policy.predict(observation, state, episode_start, deterministic=True)
         masks = masks_in(observation, int(self.action_space.n)).reshape(-1, int(self.action_space.n))
-        actions = np.array(actions).reshape(-1)
+        actions = self.policy.greedy_actions(observation)
         explore = np.random.random(len(actions)) < self.exploration_rate
         actions[explore] = random_legal_actions(masks[explore])
         return actions.reshape(np.shape(observation)[:-1]), state

@@ -23,6 +23,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from .masks import active_rows
+from .numpy_mlp import linear_view, numpy_layers, run_mlp
 
 MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
 
@@ -95,10 +96,9 @@ class SeatPolicy(MaskableActorCriticPolicy):
                      ) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
         """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
 
-        At 32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1: this pass takes ~35 us
-        against ~140 for ``forward`` (``benchmarks/step_costs.py``). The weights are views of
-        the parameters, refreshed per rollout, and the uniforms come from torch's generator,
-        so a seed still fixes the run. Networks it cannot mirror (a features extractor other
+        See :mod:`.numpy_mlp` for why (~35 us against ~140 for ``forward``). The views are
+        refreshed per rollout, and the uniforms come from torch's generator, so a seed still
+        fixes the run. Networks it cannot mirror (a features extractor other
         than flatten, activations other than tanh/ReLU) go through ``forward``."""
         if self._numpy_nets is None:
             with th.no_grad():
@@ -106,7 +106,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
             return actions.numpy(), values, log_p
         actor_dim, pi, vf, (w_a, b_a), (w_v, b_v) = self._numpy_nets
         x = obs.reshape(len(obs), -1)
-        logits = _mlp(pi, x[:, :actor_dim]) @ w_a + b_a
+        logits = run_mlp(pi, x[:, :actor_dim]) @ w_a + b_a
         logits[~action_masks.reshape(logits.shape)] = MASKED_LOGIT
         logits -= logits.max(axis=1, keepdims=True)
         log_p = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
@@ -116,7 +116,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
         actions = np.minimum((cdf < uniforms).sum(axis=1), logits.shape[1] - 1)
         actions = np.where(action_masks.reshape(logits.shape)[np.arange(len(x)), actions], actions,
                            log_p.argmax(axis=1))  # a float tie at a masked edge: never illegal
-        values = _mlp(vf, x) @ w_v + b_v
+        values = run_mlp(vf, x) @ w_v + b_v
         return (actions, th.from_numpy(values.astype(np.float32)),
                 th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
 
@@ -129,11 +129,10 @@ class SeatPolicy(MaskableActorCriticPolicy):
         if (not all(type(e) is FlattenExtractor for e in extractors) or self.device.type != "cpu"
                 or (type(self.mlp_extractor) is not MlpExtractor and actor_dim is None)):
             return
-        nets = [_numpy_layers(self.mlp_extractor.policy_net), _numpy_layers(self.mlp_extractor.value_net)]
+        nets = [numpy_layers(self.mlp_extractor.policy_net), numpy_layers(self.mlp_extractor.value_net)]
         if None in nets:
             return
-        heads = [(lin.weight.detach().numpy().T, lin.bias.detach().numpy())
-                 for lin in (self.action_net, self.value_net)]
+        heads = [linear_view(lin) for lin in (self.action_net, self.value_net)]
         self._numpy_nets = (actor_dim, *nets, *heads)
 
     _numpy_nets = None
@@ -147,30 +146,6 @@ class SeatPolicy(MaskableActorCriticPolicy):
         if mask is not None:
             p_log_p = p_log_p.masked_fill(~mask, 0.0)
         return self.value_net(latent_vf), log_prob, -p_log_p.sum(-1)
-
-
-def _numpy_layers(net: th.nn.Sequential) -> list | None:
-    """(W^T, b) views and activation names of an MLP of Linear/Tanh/ReLU, else None."""
-    layers = []
-    for module in net:
-        if isinstance(module, th.nn.Linear):
-            layers.append((module.weight.detach().numpy().T, module.bias.detach().numpy()))
-        elif isinstance(module, (th.nn.Tanh, th.nn.ReLU)):
-            layers.append(type(module).__name__)
-        else:
-            return None
-    return layers
-
-
-def _mlp(layers: list, x: np.ndarray) -> np.ndarray:
-    for layer in layers:
-        if layer == "Tanh":
-            x = np.tanh(x)
-        elif layer == "ReLU":
-            x = np.maximum(x, 0.0)
-        else:
-            x = x @ layer[0] + layer[1]
-    return x
 
 
 class MAPPO(MaskablePPO):
