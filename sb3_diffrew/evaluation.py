@@ -5,10 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from tqdm import tqdm
 
 from envs.highway.config import HighwayConfig
@@ -20,6 +19,9 @@ from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
 from .run import RunConfig, find_run_dir, latest_checkpoint, load_config, load_sidecar, named_model
 from .vec_env import make_vec_env
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 class CheckpointError(ValueError):
@@ -203,6 +205,8 @@ def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, epi
 
 def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """Tables 3-5 layout: one row per run, metrics as mean +- std across trials."""
+    import pandas as pd  # here, not at import: training's greedy evaluation would hold ~65 MB more
+
     out = []
     for r in rows:
         line = {"Algo": r["algo"], "Pene. Rate": f"{100 * r['penetration']:.0f}%",
@@ -217,6 +221,8 @@ def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
 def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], seed: int) -> None:
     """One line per trial (``eval/trials.csv``): what a report needs to aggregate over seeds
     and trials (mean +- std, interquartile mean with bootstrap intervals)."""
+    import pandas as pd
+
     lines = [{"run": row["run"], "checkpoint": row["checkpoint"], "algo": row["algo"],
               "reward": row["reward"], "penetration": row["penetration"],
               "flow_per_lane": row["flow_per_lane"], "mode": row["mode"], "trial": i,
@@ -227,6 +233,8 @@ def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], 
 
 
 def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
+    import pandas as pd
+
     folder.mkdir(parents=True, exist_ok=True)
     pd.DataFrame(rows).to_csv(folder / "metrics.csv", index=False)
     (folder / "metrics.md").write_text(table_frame(rows).to_markdown(index=False) + "\n")

@@ -175,3 +175,14 @@ def test_one_tensorboard_writer_with_episodes_on_every_x_axis(tmp_path):
     episodes = len(pd.read_csv(run / "progress.csv"))
     for tag in tags:
         assert all(0 <= e.step <= episodes for e in acc.Scalars(tag)), tag
+
+
+def test_training_and_its_greedy_evaluation_do_not_import_pandas():
+    """pandas costs the learner ~65 MB (benchmarks/memory.py): only tables and plots load it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, sb3_diffrew.training, sb3_diffrew.callbacks, sb3_diffrew.evaluation; "
+            "print(sorted(m for m in ('pandas', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
