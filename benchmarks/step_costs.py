@@ -9,6 +9,8 @@
    as it is sent (one packed buffer) and as its fields travelled before (the instance dict).
 2. One PPO minibatch (256 samples, MAPPO's default network) with the lean ``SeatPolicy`` and
    with sb3-contrib's ``MaskableActorCriticPolicy``, at 1 and 2 torch threads.
+3. One rollout decision of MAPPO's policy for 32 seats (4 copies x 8): the torch ``forward``
+   against the NumPy ``rollout_step`` that training uses, at 1 torch thread.
 Lines ``name=<us>``.
 """
 
@@ -87,6 +89,29 @@ def minibatch_us(policy_class, threads: int, repeats: int = 200) -> float:
     return total / repeats * 1e6
 
 
+def rollout_forward_us(numpy_pass: bool, repeats: int = 3000) -> float:
+    th.set_num_threads(1)
+    policy = SeatPolicy(spaces.Box(-np.inf, np.inf, (50,), np.float32), spaces.Discrete(9),
+                        lambda _: 3e-4, net_arch=[64, 64])
+    policy.refresh_numpy_nets()
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(32, 50)).astype(np.float32)
+    masks = rng.random((32, 9)) > 0.3
+    masks[:, 4] = True
+
+    def torch_pass():
+        with th.no_grad():
+            return policy(th.as_tensor(obs), action_masks=masks)[0].numpy()
+
+    step = (lambda: policy.rollout_step(obs, masks)) if numpy_pass else torch_pass
+    for _ in range(200):
+        step()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        step()
+    return (time.perf_counter() - start) / repeats * 1e6
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=3000)
@@ -97,6 +122,8 @@ def main() -> None:
         print(f"ppo_minibatch_lean_{threads}threads_us={minibatch_us(SeatPolicy, threads):.0f}")
         print(f"ppo_minibatch_sb3contrib_{threads}threads_us="
               f"{minibatch_us(MaskableActorCriticPolicy, threads):.0f}")
+    print(f"rollout_forward_torch_us={rollout_forward_us(False):.0f}")
+    print(f"rollout_forward_numpy_us={rollout_forward_us(True):.0f}")
 
 
 if __name__ == "__main__":
