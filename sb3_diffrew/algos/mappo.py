@@ -177,7 +177,8 @@ class MAPPO(MaskablePPO):
         pending = None  # the step in flight's inputs, stored once its results are in
         for n_steps in range(n_rollout_steps + 1):
             if n_steps < n_rollout_steps:
-                masks = get_action_masks(env)
+                masks = (get_action_masks(env) if use_masking
+                         else np.ones((env.num_envs, int(self.action_space.n)), dtype=bool))
                 actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
                 env.step_async(actions)  # the workers step while the last step is stored
             if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
