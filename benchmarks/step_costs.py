@@ -7,6 +7,8 @@
    same simulation and record as the PettingZoo ``step`` without its dicts; DR's team
    reward; the seat bookkeeping); then the message a worker sends (``SeatStep``) is pickled and unpickled
    as it is sent (one packed buffer) and as its fields travelled before (the instance dict).
+   The step is timed again with 8 MB written between steps (``seat_step_cold_cache_us``):
+   its cost when other processes used the core's cache in between, as in training.
 2. One PPO minibatch (256 samples, MAPPO's default network) with the lean ``SeatPolicy`` and
    with sb3-contrib's ``MaskableActorCriticPolicy``, at 1 and 2 torch threads.
 3. One rollout decision of MAPPO's policy for 32 seats (4 copies x 8): the torch ``forward``
@@ -54,9 +56,18 @@ def seat_step_costs(steps: int, penetration: float) -> None:
     out, rng = env.reset(seed=0), np.random.default_rng(0)
     for _ in range(steps):
         out = env.step(np.array([rng.choice(np.flatnonzero(m)) for m in out.masks]))
-    env.close()
     for label in ("seat_step_us", "env_step_us", "dr_reward_us"):
         print(f"{label}={acc[label] / steps * 1e6:.1f}")
+    # The same step with 8 MB (twice the L2 cache) written between steps: what it costs when
+    # other processes ran on the core in between, as in training.
+    acc.clear()
+    other_work = np.zeros(8 * 2**20 // 8)
+    for _ in range(steps):
+        actions = np.array([rng.choice(np.flatnonzero(m)) for m in out.masks])
+        other_work += 1.0
+        out = env.step(actions)
+    env.close()
+    print(f"seat_step_cold_cache_us={acc['seat_step_us'] / steps * 1e6:.1f}")
     separate = dict(vars(out))  # what pickle sent before the packing: the fields one by one
     for label, message in (("pipe_message_packed_us", out), ("pipe_message_separate_us", separate)):
         start = time.perf_counter()

@@ -96,7 +96,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
                      ) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
         """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
 
-        See :mod:`.numpy_mlp` for why (~35 us against ~140 for ``forward``). The views are
+        See :mod:`.numpy_mlp` for why (66 us against 141 for ``forward``, step_costs.py). The views are
         refreshed per rollout, and the uniforms come from torch's generator, so a seed still
         fixes the run. Networks it cannot mirror (a features extractor other
         than flatten, activations other than tanh/ReLU) go through ``forward``."""

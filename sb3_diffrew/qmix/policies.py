@@ -224,7 +224,8 @@ class QMIXPolicy(BasePolicy):
     def _numpy_agent_step(self, obs: np.ndarray, last_action: np.ndarray, last_active: np.ndarray,
                           hidden: np.ndarray | th.Tensor) -> tuple[np.ndarray, np.ndarray]:
         """The agent's forward (fc1, ReLU, GRUCell, Q heads) for one decision, in NumPy: at
-        32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1 (~4x faster, measured).
+        32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1 (a decision in training:
+        392 -> 243 us, measured).
         The weights are views of the parameters, so they are always the current ones."""
         def view(p: th.Tensor) -> np.ndarray:
             return p.detach().numpy()
