@@ -11,7 +11,11 @@
    its cost when other processes used the core's cache in between, as in training.
 2. One PPO minibatch (256 samples, MAPPO's default network) with the lean ``SeatPolicy`` and
    with sb3-contrib's ``MaskableActorCriticPolicy``, at 1 and 2 torch threads.
-3. One rollout decision of MAPPO's policy for 32 seats (4 copies x 8): the torch ``forward``
+3. The PettingZoo step of ``benchmarks/env_speed.py``'s env-alone loop, by piece: SUMO's step,
+   reading the simulation back (``_collect``), the observation (``_observe``), the step
+   record, the actions; ``pz_rest_us`` is the rest of ``step`` (its dicts), and
+   ``random_actions_us`` the loop's own drawing of random legal actions.
+4. One rollout decision of MAPPO's policy for 32 seats (4 copies x 8): the torch ``forward``
    against the NumPy ``rollout_step`` that training uses, at 1 torch thread.
 Lines ``name=<us>``.
 """
@@ -100,6 +104,38 @@ def minibatch_us(policy_class, threads: int, repeats: int = 200) -> float:
     return total / repeats * 1e6
 
 
+def pettingzoo_step_costs(steps: int, penetration: float) -> None:
+    import random
+
+    import libsumo
+
+    acc: Counter = Counter()
+    timed(libsumo, "simulationStep", "sumo_step_us", acc)
+    for name, label in (("_collect", "read_back_us"), ("_observe", "observation_us"),
+                        ("_make_record", "record_us"), ("_apply_actions", "actions_us"),
+                        ("step", "pz_step_us")):
+        timed(HighwayEnv, name, label, acc)
+    cfg = HighwayConfig(penetration=penetration)
+    env, rng = HighwayEnv(cfg), random.Random(0)
+    _, infos = env.reset(seed=0)
+    acc.clear()  # the warm-up's SUMO steps are not the loop's
+    for _ in range(steps):
+        if not env.agents and env.episode_step >= cfg.episode_steps:
+            _, infos = env.reset()
+        start = time.perf_counter()
+        actions = {}
+        for agent in env.agents:
+            valid = np.flatnonzero(infos[agent]["action_mask"])
+            actions[agent] = int(valid[int(rng.random() * len(valid))])
+        acc["random_actions_us"] += time.perf_counter() - start
+        _, _, _, _, infos = env.step(actions)
+    env.close()
+    parts = ("sumo_step_us", "read_back_us", "observation_us", "record_us", "actions_us")
+    acc["pz_rest_us"] = acc["pz_step_us"] - sum(acc[p] for p in parts)
+    for label in ("pz_step_us", *parts, "pz_rest_us", "random_actions_us"):
+        print(f"{label}={acc[label] / steps * 1e6:.1f}")
+
+
 def rollout_forward_us(numpy_pass: bool, repeats: int = 3000) -> float:
     th.set_num_threads(1)
     policy = SeatPolicy(spaces.Box(-np.inf, np.inf, (50,), np.float32), spaces.Discrete(9),
@@ -129,6 +165,7 @@ def main() -> None:
     parser.add_argument("--penetration", type=float, default=0.5)
     args = parser.parse_args()
     seat_step_costs(args.steps, args.penetration)
+    pettingzoo_step_costs(args.steps, args.penetration)
     for threads in (1, 2):
         print(f"ppo_minibatch_lean_{threads}threads_us={minibatch_us(SeatPolicy, threads):.0f}")
         print(f"ppo_minibatch_sb3contrib_{threads}threads_us="

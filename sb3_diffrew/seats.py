@@ -153,14 +153,12 @@ class SeatedHighway:
         rew = {seat: reward_of.get(k, 0.0) for k, seat in self._seat_of.items()}
         acted = np.zeros(self.n_seats, dtype=bool)
         acted[list(rew)] = True
-        row_of = {k: i for i, k in enumerate(out.live)}
         terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
         for k, seat in list(self._seat_of.items()):
-            outcome = out.exits.get(k)
-            if not (outcome or out.truncate_all or outcome == ""):
+            outcome = out.exits.get(k)  # None: still driving; "": lost in a SUMO restart
+            if outcome is None and not out.truncate_all:
                 continue
-            i = row_of.get(k)
-            terminal_obs[seat] = out.obs[i] if i is not None else out.left_rows.get(k, base._zero_obs)
+            terminal_obs[seat] = out.obs_of(k)
             done_seats[seat] = bool(outcome)
             if outcome:
                 exits[seat] = outcome
@@ -180,7 +178,7 @@ class SeatedHighway:
                 freed.add(seat)
             candidates = base._live_slots()
         else:  # PettingZoo's order: the acting CAVs still on the road, then those that entered
-            candidates = [k for k in out.acting if k in row_of] + out.entered
+            candidates = [k for k in out.acting if k in out.row_of] + out.entered
         self._cooling = freed
         self._seat_new(candidates)
         result = self._output(rew, done_seats, terminal_obs, exits, summary, end)

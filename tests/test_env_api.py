@@ -172,12 +172,11 @@ def test_step_by_slot_is_the_pettingzoo_step_without_its_dicts():
                 actions = {a: int(rng.choice(np.flatnonzero(m))) for a, m in masks.items()}
                 if by_slot:
                     out = env.step_slots({env.agent_name_mapping[a]: v for a, v in actions.items()})
-                    row = {k: i for i, k in enumerate(out.live)}
                     step = {env.possible_agents[k]: (
-                        (out.obs[row[k]] if k in row else out.left_rows.get(k, env._zero_obs)).tolist(),
-                        bool(out.exits.get(k)), out.truncate_all or out.exits.get(k) == "",
-                        out.exits.get(k, "")) for k in out.acting}
-                    step |= {env.possible_agents[k]: (out.obs[row[k]].tolist(), False, False, "")
+                        out.obs_of(k).tolist(), bool(out.exits.get(k)),
+                        out.truncate_all or out.exits.get(k) == "", out.exits.get(k, ""))
+                        for k in out.acting}
+                    step |= {env.possible_agents[k]: (out.obs_of(k).tolist(), False, False, "")
                              for k in out.entered}
                 else:
                     obs, _, terms, truncs, infos = env.step(actions)

@@ -191,7 +191,7 @@ def test_numpy_rollout_step_samples_the_policys_distribution_with_its_values_and
     probs = dist.distribution.probs[0].numpy()
     freq = np.bincount(drawn, minlength=9) / len(drawn)
     assert np.abs(freq - probs).max() < 0.015 and freq[~masks[0]].sum() == 0
-    # The same torch seed gives the same draws; the rollout's greedy fallback is never used.
+    # The same torch seed gives the same draws.
     th.manual_seed(1)
     first = policy.rollout_step(obs, masks)[0]
     th.manual_seed(1)

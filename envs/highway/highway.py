@@ -26,12 +26,23 @@ class SlotStep(NamedTuple):
 
     acting: list[int]  # the slots that acted (held a vehicle before the step), ascending
     live: list[int]  # the slots holding a vehicle after it, ascending
+    row_of: dict[int, int]  # live slot -> its row in obs / masks
     obs: np.ndarray  # (len(live), obs_dim) their observations
     masks: np.ndarray  # (len(live), 9) their action masks
     exits: dict[int, str]  # slot -> outcome of the vehicles that left ("": lost in a restart)
     truncate_all: bool  # the episode's time limit: every acting slot is truncated
-    left_rows: dict[int, np.ndarray]  # the last observation of each slot before the step
+    left_rows: dict[int, np.ndarray]  # acting slots no longer live -> their last observation
     entered: list[int]  # live slots whose CAV entered during the step (none at the limit)
+
+    def obs_of(self, k: int) -> np.ndarray:
+        """An acting slot's observation after the step: its new row, or its last if it left."""
+        i = self.row_of.get(k)
+        return self.obs[i] if i is not None else self.left_rows[k]
+
+    def mask_of(self, k: int) -> np.ndarray:
+        """An acting slot's action mask after the step (keep speed and lane if it left)."""
+        i = self.row_of.get(k)
+        return self.masks[i] if i is not None else ONLY_KEEP_HOLD
 
 
 def _sumo_errors() -> tuple[type[BaseException], ...]:
@@ -115,24 +126,21 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
             raise TypeError(f"step() takes a dict agent -> action (PettingZoo's parallel API), "
                             f"not {type(actions).__name__}")
         acting = self._live_slots()
-        out = self._advance(acting, self._validated_actions(actions, acting))
-        row_of = {k: i for i, k in enumerate(out.live)}
+        out = self._advance(acting, self._acts_of(acting, self._validated_actions(actions)))
         observations, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for k in acting:
-            agent, i = self.possible_agents[k], row_of.get(k)
-            outcome = out.exits.get(k)
-            observations[agent] = out.obs[i] if i is not None else out.left_rows.get(k, self._zero_obs)
-            rewards[agent] = 0.0
+            agent, outcome = self.possible_agents[k], out.exits.get(k)
+            observations[agent], rewards[agent] = out.obs_of(k), 0.0
             terms[agent] = bool(outcome)  # a restart ends slots by truncation, outcome ""
             truncs[agent] = out.truncate_all or outcome == ""
-            infos[agent] = self._slot_info(k, out.masks[i] if i is not None else ONLY_KEEP_HOLD)
+            infos[agent] = self._slot_info(k, out.mask_of(k))
             if outcome:
                 infos[agent]["exit"] = outcome
         for k in out.entered:  # CAVs that entered during this step
-            agent, i = self.possible_agents[k], row_of[k]
-            observations[agent], rewards[agent] = out.obs[i], 0.0
+            agent = self.possible_agents[k]
+            observations[agent], rewards[agent] = out.obs_of(k), 0.0
             terms[agent] = truncs[agent] = False
-            infos[agent] = self._slot_info(k, out.masks[i])
+            infos[agent] = self._slot_info(k, out.mask_of(k))
         return observations, rewards, terms, truncs, infos
 
     def step_slots(self, actions: dict[int, int]) -> SlotStep:
@@ -142,15 +150,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         ``step`` is built on it). Agent ``cav_k`` is slot ``k``."""
         self._require_started("step_slots()")
         acting = self._live_slots()
-        index = {k: i for i, k in enumerate(acting)}
-        acts = [KEEP_HOLD] * len(acting)
-        for k, a in actions.items():
-            if not 0 <= a < 9:
-                raise ValueError(f"action {a!r} for slot {k} is outside Discrete(9): allowed is 0..8")
-            i = index.get(k)
-            if i is not None:
-                acts[i] = a
-        return self._advance(acting, acts)
+        return self._advance(acting, self._acts_of(acting, actions))
 
     def _advance(self, acting: list[int], acts: list[int]) -> SlotStep:
         """Apply ``acts`` of the ``acting`` slots, step SUMO, observe, record the step."""
@@ -172,6 +172,8 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         truncate_all = self.episode_step >= self.config.episode_steps
         live = self._live_slots()
         obs, masks = self._observe(live)
+        row_of = {k: i for i, k in enumerate(live)}
+        left = {k: left_rows.get(k, self._zero_obs) for k in acting if k not in row_of}
         was_acting = set(acting)
         entered = [] if truncate_all else [k for k in live if k not in exits and k not in was_acting]
         self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided,
@@ -179,7 +181,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         self.agents = [] if truncate_all else [
             self.possible_agents[k] for k in live if k not in exits
         ]
-        return SlotStep(acting, live, obs, masks, exits, truncate_all, left_rows, entered)
+        return SlotStep(acting, live, row_of, obs, masks, exits, truncate_all, left, entered)
 
     def _require_started(self, what: str) -> None:
         if self._sumo is None:
@@ -246,9 +248,9 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         state["_sumo"] = None
         return state
 
-    def _validated_actions(self, actions: dict[str, Any], acting: list[int]) -> list[int]:
-        acts = [KEEP_HOLD] * len(acting)
-        index = {k: i for i, k in enumerate(acting)}
+    def _validated_actions(self, actions: dict[str, Any]) -> dict[int, int]:
+        """PettingZoo's agent -> action dict as slot -> action, every entry checked."""
+        by_slot = {}
         for agent, a in actions.items():
             if agent not in self.agent_name_mapping:
                 raise ValueError(f"unknown agent {agent!r}: allowed are {self.possible_agents}")
@@ -258,9 +260,21 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
                 a_int = -1
             if a_int != a or not 0 <= a_int < 9:
                 raise ValueError(f"action {a!r} for {agent} is outside Discrete(9): allowed is 0..8")
-            i = index.get(self.agent_name_mapping[agent])
-            if i is not None:  # actions for empty slots are ignored
-                acts[i] = a_int
+            by_slot[self.agent_name_mapping[agent]] = a_int
+        return by_slot
+
+    @staticmethod
+    def _acts_of(acting: list[int], actions: dict[int, int]) -> list[int]:
+        """Each acting slot's action (keep speed and lane where none is given); actions for
+        empty slots are ignored."""
+        index = {k: i for i, k in enumerate(acting)}
+        acts = [KEEP_HOLD] * len(acting)
+        for k, a in actions.items():
+            if not 0 <= a < 9:
+                raise ValueError(f"action {a!r} for slot {k} is outside Discrete(9): allowed is 0..8")
+            i = index.get(k)
+            if i is not None:
+                acts[i] = a
         return acts
 
     def _apply_actions(self, acting: list[int], acts: list[int]) -> list[int]:

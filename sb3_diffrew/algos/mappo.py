@@ -67,6 +67,8 @@ class SeatPolicy(MaskableActorCriticPolicy):
     both with sb3-contrib's on a fixed batch).
     """
 
+    _numpy_nets: tuple | None = None  # views for rollout_step (refresh_numpy_nets)
+
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
         if self.share_features_extractor:
@@ -107,15 +109,16 @@ class SeatPolicy(MaskableActorCriticPolicy):
         actor_dim, pi, vf, (w_a, b_a), (w_v, b_v) = self._numpy_nets
         x = obs.reshape(len(obs), -1)
         logits = run_mlp(pi, x[:, :actor_dim]) @ w_a + b_a
-        logits[~action_masks.reshape(logits.shape)] = MASKED_LOGIT
+        logits = np.where(action_masks.reshape(logits.shape), logits, MASKED_LOGIT)
         logits -= logits.max(axis=1, keepdims=True)
-        log_p = logits - np.log(np.exp(logits).sum(axis=1, keepdims=True))
-        # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws).
-        cdf = np.exp(log_p).cumsum(axis=1)
-        uniforms = th.rand(len(x), 1, dtype=th.float64).numpy() * cdf[:, -1:]
-        actions = np.minimum((cdf < uniforms).sum(axis=1), logits.shape[1] - 1)
-        actions = np.where(action_masks.reshape(logits.shape)[np.arange(len(x)), actions], actions,
-                           log_p.argmax(axis=1))  # a float tie at a masked edge: never illegal
+        weights = np.exp(logits)  # masked actions: exactly 0
+        cdf = weights.cumsum(axis=1)
+        log_p = logits - np.log(cdf[:, -1:])
+        # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws): the
+        # first action whose cumulative weight reaches u in (0, total]. A masked action adds
+        # no weight, so it is never the first to reach u.
+        uniforms = (1.0 - th.rand(len(x), 1, dtype=th.float64).numpy()) * cdf[:, -1:]
+        actions = (cdf < uniforms).sum(axis=1)
         values = run_mlp(vf, x) @ w_v + b_v
         return (actions, th.from_numpy(values.astype(np.float32)),
                 th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
@@ -134,8 +137,6 @@ class SeatPolicy(MaskableActorCriticPolicy):
             return
         heads = [linear_view(lin) for lin in (self.action_net, self.value_net)]
         self._numpy_nets = (actor_dim, *nets, *heads)
-
-    _numpy_nets = None
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,
                          action_masks: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
@@ -174,22 +175,21 @@ class MAPPO(MaskablePPO):
         self.policy.refresh_numpy_nets()
         rollout_buffer.reset()
         callback.on_rollout_start()
-        pending = None  # the step in flight's inputs, stored once its results are in
-        for n_steps in range(n_rollout_steps + 1):
-            if n_steps < n_rollout_steps:
-                masks = (get_action_masks(env) if use_masking
-                         else np.ones((env.num_envs, int(self.action_space.n)), dtype=bool))
-                actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
-                env.step_async(actions)  # the workers step while the last step is stored
+        pending = None  # the last step, stored while the next one is in flight
+        for _ in range(n_rollout_steps):
+            masks = (get_action_masks(env) if use_masking
+                     else np.ones((env.num_envs, int(self.action_space.n)), dtype=bool))
+            actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
+            env.step_async(actions)  # the workers step while the last step is stored
             if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
-                if n_steps < n_rollout_steps:
-                    env.step_wait()  # the step in flight is dropped, as if never taken
+                env.step_wait()  # the step in flight is dropped, as if never taken
                 return False
-            if n_steps == n_rollout_steps:
-                break
-            pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs,
-                       masks, *env.step_wait())
-            self._last_obs, self._last_episode_starts = pending[6], pending[8]
+            new_obs, rewards, dones, infos = env.step_wait()
+            pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs, masks,
+                       new_obs, rewards, dones, infos)
+            self._last_obs, self._last_episode_starts = new_obs, dones
+        if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
+            return False
         with th.no_grad():  # the last observation's value; no action is taken from it
             values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=self._last_episode_starts)

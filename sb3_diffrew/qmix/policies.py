@@ -14,6 +14,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from ..algos.numpy_mlp import linear_view, run_mlp
+
 # (GRU memory (copies * seats, hidden): NumPy on the CPU, a tensor elsewhere; last action
 # (copies, seats); last occupied (copies, seats))
 QMIXState = tuple[np.ndarray | th.Tensor, np.ndarray, np.ndarray]
@@ -54,8 +56,9 @@ def _gru_runs(cell: nn.GRUCell, x: th.Tensor, computed: th.Tensor, last_active: 
     by_seat = computed.transpose(1, 2).reshape(b * k, t1)  # seat-major, time-minor
     seat, time = by_seat.nonzero(as_tuple=True)
     fresh = ~last_active.transpose(1, 2).reshape(b * k, t1)[seat, time]
-    prev = th.cat([seat.new_full((1,), -1), seat[:-1]]), th.cat([time.new_full((1,), -2), time[:-1]])
-    starts = fresh | (seat != prev[0]) | (time != prev[1] + 1)
+    prev_seat = th.cat([seat.new_full((1,), -1), seat[:-1]])
+    prev_time = th.cat([time.new_full((1,), -2), time[:-1]])
+    starts = fresh | (seat != prev_seat) | (time != prev_time + 1)  # a run begins
     run = th.cumsum(starts.long(), 0) - 1
     first = th.nonzero(starts).squeeze(-1)
     position = th.arange(len(run), device=x.device) - first[run]
@@ -223,34 +226,27 @@ class QMIXPolicy(BasePolicy):
 
     def _numpy_agent_step(self, obs: np.ndarray, last_action: np.ndarray, last_active: np.ndarray,
                           hidden: np.ndarray | th.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """The agent's forward (fc1, ReLU, GRUCell, Q heads) for one decision, in NumPy: at
-        32 rows a torch op costs ~10 us of dispatch, a NumPy op ~1 (a decision in training:
-        392 -> 243 us, measured).
-        The weights are views of the parameters, so they are always the current ones."""
-        def view(p: th.Tensor) -> np.ndarray:
-            return p.detach().numpy()
-
+        """The agent's forward (fc1, ReLU, GRUCell, Q heads) for one decision, in NumPy on
+        views of its parameters (why: :mod:`sb3_diffrew.algos.numpy_mlp`)."""
         agent, n = self.agent, obs.shape[0] * obs.shape[1]
         onehot = np.eye(self.n_actions, dtype=np.float32)[np.maximum(last_action, 0)]
-        parts = [obs, onehot * last_active[..., None]]
+        parts = [obs, onehot * last_active[..., None]]  # agent_inputs, in NumPy
         if self.slot_id:
             ids = np.eye(self.n_agents, dtype=np.float32)
             parts.append(np.broadcast_to(ids, (*obs.shape[:2], self.n_agents)))
-        x = np.concatenate(parts, axis=-1).reshape(n, -1)
-        x = np.maximum(x @ view(agent.fc1.weight).T + view(agent.fc1.bias), 0.0)
-        h = (hidden.cpu().numpy() if isinstance(hidden, th.Tensor) else hidden) \
-            * last_active.reshape(n, 1)
+        x = run_mlp([linear_view(agent.fc1), "ReLU"], np.concatenate(parts, axis=-1).reshape(n, -1))
+        h = np.asarray(hidden, dtype=np.float32) * last_active.reshape(n, 1)
         rnn = agent.rnn  # torch's GRUCell: gates [r, z, n]; n = tanh(x_n + r * (W_hn h + b_hn))
-        gx = x @ view(rnn.weight_ih).T + view(rnn.bias_ih)
-        gh = h @ view(rnn.weight_hh).T + view(rnn.bias_hh)
+        gx = x @ rnn.weight_ih.detach().numpy().T + rnn.bias_ih.detach().numpy()
+        gh = h @ rnn.weight_hh.detach().numpy().T + rnn.bias_hh.detach().numpy()
         d = self.hidden_dim
         r = 1.0 / (1.0 + np.exp(-(gx[:, :d] + gh[:, :d])))
         z = 1.0 / (1.0 + np.exp(-(gx[:, d:2 * d] + gh[:, d:2 * d])))
         cand = np.tanh(gx[:, 2 * d:] + r * gh[:, 2 * d:])
         h = ((1.0 - z) * cand + z * h).astype(np.float32)
-        q = h @ view(agent.fc2.weight).T + view(agent.fc2.bias)
+        q = run_mlp([linear_view(agent.fc2)], h)
         if agent.local is not None:
-            q = q + h @ view(agent.local.weight).T + view(agent.local.bias)
+            q = q + run_mlp([linear_view(agent.local)], h)
         return q, h
 
     @staticmethod

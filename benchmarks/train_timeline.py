@@ -1,0 +1,81 @@
+"""Where a training run's wall time goes, per vector step, for one algorithm.
+
+    python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [-- extra train.py args]
+
+Runs ``train.py`` in this process (evaluation off) with timers around the learner's pieces:
+the VecEnv's ``step_async`` (the workers get their actions, then copy 0 steps here) and
+``step_wait`` (waiting for the workers and reading their messages), the algorithm's update,
+and its acting (MAPPO: ``SeatPolicy.rollout_step``; MADQN: ``MADQN.predict``; QMIX:
+``QMIXPolicy.q_step``). Lines ``<piece>_s=<total> <piece>_us_per_call=<mean> calls=<n>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import runpy
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
+from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
+from sb3_diffrew.qmix import QMIX  # noqa: E402
+from sb3_diffrew.qmix.policies import QMIXPolicy  # noqa: E402
+from sb3_diffrew.vec_env import HighwayVecEnv  # noqa: E402
+
+PIECES = {
+    "mappo": [(SeatPolicy, "rollout_step", "act"), (MAPPO, "train", "update")],
+    "madqn": [(MADQN, "predict", "act"), (MADQN, "train", "update")],
+    "qmix": [(QMIXPolicy, "q_step", "act"), (QMIX, "train", "update")],
+}
+
+
+def timed(owner, name: str, label: str, seconds: Counter, calls: Counter) -> None:
+    inner = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            seconds[label] += time.perf_counter() - start
+            calls[label] += 1
+
+    setattr(owner, name, wrapper)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", default="mappo", choices=sorted(PIECES))
+    parser.add_argument("--episodes", type=int, default=60)
+    args, extra = parser.parse_known_args()
+    seconds, calls = Counter(), Counter()
+    timed(HighwayVecEnv, "step_async", "step_async", seconds, calls)
+    timed(HighwayVecEnv, "step_wait", "step_wait", seconds, calls)
+    for owner, name, label in PIECES[args.algo]:
+        timed(owner, name, label, seconds, calls)
+    with tempfile.TemporaryDirectory() as tmp:
+        sys.argv = ["train.py", "--algo", args.algo, "--episodes", str(args.episodes),
+                    "--eval-every", "0", "--no-progress", "--run-dir", tmp, "--run-name", "t",
+                    *[a for a in extra if a != "--"]]
+        start = time.perf_counter()
+        try:
+            runpy.run_path(str(ROOT / "train.py"), run_name="__main__")
+        except SystemExit as done:  # train.py ends with sys.exit
+            if done.code:
+                raise
+        wall = time.perf_counter() - start
+    print(f"wall_s={wall:.2f}")
+    for label in ("step_async", "step_wait", "act", "update"):
+        n = max(calls[label], 1)
+        print(f"{label}_s={seconds[label]:.2f} {label}_us_per_call={seconds[label] / n * 1e6:.0f} "
+              f"calls={calls[label]}")
+
+
+if __name__ == "__main__":
+    main()
