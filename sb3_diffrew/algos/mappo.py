@@ -115,10 +115,10 @@ class SeatPolicy(MaskableActorCriticPolicy):
         cdf = weights.cumsum(axis=1)
         log_p = logits - np.log(cdf[:, -1:])
         # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws): the
-        # first action whose cumulative weight reaches u in (0, total]. A masked action adds
-        # no weight, so it is never the first to reach u.
-        uniforms = (1.0 - th.rand(len(x), 1, dtype=th.float64).numpy()) * cdf[:, -1:]
-        actions = (cdf < uniforms).sum(axis=1)
+        # first action whose cumulative weight exceeds u in [0, total). A masked action adds
+        # no weight, so it is never the first to exceed u.
+        uniforms = th.rand(len(x), 1, dtype=th.float64).numpy() * cdf[:, -1:]
+        actions = (cdf <= uniforms).sum(axis=1)
         values = run_mlp(vf, x) @ w_v + b_v
         return (actions, th.from_numpy(values.astype(np.float32)),
                 th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
