@@ -23,6 +23,8 @@ from .rewards import RewardCentering, RewardConfig
 class VecRewardCentering(VecEnvWrapper):
     """``venv`` must compute GR and offer ``team_rewards()`` (the highway VecEnv does)."""
 
+    keeps_observations = True  # rewards only: MAPPO may pipeline its rollouts through it
+
     def __init__(self, venv, config: RewardConfig | None = None, training: bool = True) -> None:
         super().__init__(venv)
         c = config or RewardConfig()
@@ -66,6 +68,8 @@ class VecReturnScaling(VecNormalize):
     returns of order 1 instead of ~10^4 (the paper is silent; MAPPO implementations normalise
     values). Its running statistics are saved as JSON beside each checkpoint (SB3's own
     ``save`` would pickle the wrapper) and restored on resume; evaluation does not need it."""
+
+    keeps_observations = True  # rewards only: MAPPO may pipeline its rollouts through it
 
     def __init__(self, venv, gamma: float) -> None:
         super().__init__(venv, norm_obs=False, norm_reward=True, gamma=gamma)

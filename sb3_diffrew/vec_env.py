@@ -154,11 +154,14 @@ class HighwayVecEnv(VecEnv):
         self._team = np.full(n_envs, np.nan)
         self._acted = np.zeros(n, dtype=bool)
         self._pending_seed: int | None = None
+        self._in_flight: list[int] = []  # copies sent a step, not yet received
+        self._received: list[SeatStep | None] = [None] * n_envs  # received, not yet returned
         self.closed = False
 
     # --- SB3 VecEnv API -----------------------------------------------------------------
     def reset(self) -> np.ndarray:
         seed, self._pending_seed = self._pending_seed, None
+        self._in_flight, self._received = [], [None] * self.n_copies
         for c in self._send_order:
             self.copies[c].send(("reset", (None if seed is None else seed + c,)))
         for c, copy in enumerate(self.copies):
@@ -168,18 +171,17 @@ class HighwayVecEnv(VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions).reshape(self.n_copies, self.n_seats)
-        for c in self._send_order:
-            self.copies[c].send(("step", actions[c]))
+        self.send_copies(self._send_order, actions[self._send_order])
 
     def step_wait(self):
+        # The copies whose step is not in yet (all of them, unless the step was pipelined).
+        self.receive_copies([c for c in self._in_flight if self._received[c] is None])
         m = self.n_seats
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for c, copy in enumerate(self.copies):
-            out = copy.recv()
+        for c, out in enumerate(self._received):
             base = c * m
-            self._take(c, out)
             self._team[c] = out.team_reward
             self._acted[base:base + m] = out.acted
             rewards[base:base + m] = out.rewards
@@ -193,7 +195,45 @@ class HighwayVecEnv(VecEnv):
                     info["exit"] = out.exits[seat]
             if out.summary is not None:
                 infos[base]["episode_metrics"] = out.summary
+        self._received = [None] * self.n_copies
         return self._obs.copy(), rewards, dones, infos
+
+    # --- stepping part of the copies (MAPPO's pipelined rollouts) ----------------------------
+    def copy_groups(self) -> list[list[int]]:
+        """The copies in two groups for pipelined stepping (the learner acts for one group
+        while the other steps), in send order; one group when there is a single copy."""
+        order = self._send_order
+        half = (len(order) + 1) // 2
+        return [order[:half], order[half:]] if len(order) > 1 else [order]
+
+    def seat_rows(self, copies: Sequence[int]) -> np.ndarray:
+        """The sub-env indices (rows of observations, masks, actions) of ``copies``."""
+        return (np.asarray(copies, dtype=np.int64)[:, None] * self.n_seats + np.arange(self.n_seats)).ravel()
+
+    def send_copies(self, copies: Sequence[int], actions: np.ndarray) -> None:
+        """Step ``copies`` with ``actions`` (their seats' rows, in the order of ``copies``);
+        a copy in this process steps now. ``step_wait`` returns the whole step once every
+        copy has been sent its actions."""
+        actions = np.asarray(actions).reshape(len(copies), self.n_seats)
+        for c, row in zip(copies, actions):
+            if c in self._in_flight:
+                raise RuntimeError(f"copy {c} was sent a step while stepping the last one")
+            self._in_flight.append(c)
+            self.copies[c].send(("step", row))
+
+    def receive_copies(self, copies: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Wait for ``copies``' steps; returns their seats' next observations and action masks
+        (rows in the order of ``copies``). ``step_wait`` still returns the whole step."""
+        for c in list(copies):
+            if self._received[c] is not None:
+                raise RuntimeError(f"copy {c}'s next step was received before step_wait() "
+                                   "returned its last one")
+            self._in_flight.remove(c)
+            out = self.copies[c].recv()
+            self._take(c, out)
+            self._received[c] = out
+        rows = self.seat_rows(copies)
+        return self._obs[rows], self._masks[rows]
 
     def _take(self, c: int, out: SeatStep) -> None:
         rows = slice(c * self.n_seats, (c + 1) * self.n_seats)

@@ -253,3 +253,46 @@ def test_numpy_rollout_step_of_the_central_critic_reads_the_actors_part_only():
     ref_values, ref_log_prob, _ = policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(actions),
                                                           th.as_tensor(masks))
     assert th.allclose(values, ref_values, atol=1e-5) and th.allclose(log_prob, ref_log_prob, atol=1e-5)
+
+
+def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
+    """With three copies in two groups (the policy acts for one while the other steps), the
+    rollout through the reward scaling and CR's centering is the one the step-by-step loop
+    collects: the same draws, buffer and time-limit bootstraps, bit for bit."""
+    from stable_baselines3.common.callbacks import CallbackList
+
+    from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
+    from sb3_diffrew.algos.mappo import pipeline_groups
+
+    hp = {**DEFAULTS["mappo"], "n_steps_episodes": 3.0, "batch_size": 16}
+    buffers = []
+    for pipelined in (True, False):
+        env = make_algo_env("mappo", hp, HighwayConfig(penetration=0.5, episode_steps=15), "cr",
+                            None, n_envs=3, n_seats=4, in_process=True)
+        try:
+            assert pipeline_groups(env) == [[1, 2], [0]]  # the workers first, copy 0 here
+            model = build_model("mappo", env, hp, 15, 4, seed=3, device="cpu")
+            model.pipeline_rollouts = pipelined
+            base, sends = env.unwrapped, []
+
+            def counted(copies, actions, send=base.send_copies, sends=sends):
+                sends.append(copies)
+                send(copies, actions)
+
+            base.send_copies = counted
+            model.set_logger(configure(None, []))
+            _, callback = model._setup_learn(45 * 12, CallbackList([]))
+            model.collect_rollouts(env, callback, model.rollout_buffer, 45)
+            buf = model.rollout_buffer
+            buffers.append({k: getattr(buf, k).copy() for k in (
+                "observations", "actions", "rewards", "episode_starts", "values", "log_probs",
+                "advantages", "returns", "action_masks")}
+                | {"steps": model.num_timesteps, "last_obs": model._last_obs.copy()})
+            assert len(sends) == 45 * (2 if pipelined else 1)  # two groups a step, or all at once
+        finally:
+            env.close()
+    pipelined, stepwise = buffers
+    assert pipelined["episode_starts"][1:].any()  # episode ends lie inside the rollout
+    assert len(np.unique(pipelined["actions"])) > 3  # the policy's draws, not one action
+    for key in pipelined:
+        assert np.array_equal(pipelined[key], stepwise[key]), key

@@ -200,3 +200,42 @@ def test_copy_zero_in_this_process_simulates_what_a_worker_does():
 
     here, workers = rollout(True), rollout(False)
     assert all(np.array_equal(a, b) for a, b in zip(here, workers))
+
+
+def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse():
+    """MAPPO's pipelined rollouts send and receive groups of copies; step_wait still returns
+    every copy's step, the same as stepping all copies at once. Sending a copy that is still
+    stepping, or receiving its next step before step_wait returned the last, is refused."""
+    def rollout(grouped: bool):
+        env = make_vec_env(CFG, "dr", n_envs=3, in_process=True)
+        env.seed(5)
+        out = [env.reset()]
+        try:
+            groups = env.copy_groups()
+            assert sorted(c for g in groups for c in g) == [0, 1, 2] and len(groups) == 2
+            for t in range(30):
+                masks = env.action_masks()
+                actions = np.array([np.flatnonzero(m)[t % m.sum()] for m in masks])
+                if not grouped:
+                    out += list(env.step(actions)[:3])
+                    continue
+                for copies in groups:
+                    env.send_copies(copies, actions[env.seat_rows(copies)])
+                obs, masks_1 = env.receive_copies(groups[0])
+                assert np.array_equal(masks_1, env.action_masks()[env.seat_rows(groups[0])])
+                step = env.step_wait()
+                assert np.array_equal(obs, step[0][env.seat_rows(groups[0])])
+                out += list(step[:3])
+            env.send_copies(groups[0], np.full(len(env.seat_rows(groups[0])), 4))
+            with pytest.raises(RuntimeError, match="while stepping"):
+                env.send_copies(groups[0], np.full(len(env.seat_rows(groups[0])), 4))
+            env.receive_copies(groups[0])
+            with pytest.raises(RuntimeError, match="before step_wait"):
+                env.send_copies(groups[0], np.full(len(env.seat_rows(groups[0])), 4))
+                env.receive_copies(groups[0])
+        finally:
+            env.close()
+        return out
+
+    grouped, whole = rollout(True), rollout(False)
+    assert all(np.array_equal(a, b) for a, b in zip(grouped, whole, strict=True))

@@ -20,7 +20,7 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
 from stable_baselines3.common.utils import obs_as_tensor
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from .masks import active_rows
 from .numpy_mlp import linear_view, numpy_layers, run_mlp
@@ -94,13 +94,14 @@ class SeatPolicy(MaskableActorCriticPolicy):
             actions = th.multinomial(log_p.exp(), 1, True).squeeze(-1)
         return actions, self.value_net(latent_vf), log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
 
-    def rollout_step(self, obs: np.ndarray, action_masks: np.ndarray
-                     ) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
+    def rollout_step(self, obs: np.ndarray, action_masks: np.ndarray,
+                     uniforms: np.ndarray | None = None) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
         """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
 
         See :mod:`.numpy_mlp` for why (66 us against 141 for ``forward``, step_costs.py). The views are
         refreshed per rollout, and the uniforms come from torch's generator, so a seed still
-        fixes the run. Networks it cannot mirror (a features extractor other
+        fixes the run (``uniforms``, one per row in [0, 1), are drawn by the caller when it
+        acts for part of a step). Networks it cannot mirror (a features extractor other
         than flatten, activations other than tanh/ReLU) go through ``forward``."""
         if self._numpy_nets is None:
             with th.no_grad():
@@ -117,11 +118,17 @@ class SeatPolicy(MaskableActorCriticPolicy):
         # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws): the
         # first action whose cumulative weight exceeds u in [0, total). A masked action adds
         # no weight, so it is never the first to exceed u.
-        uniforms = th.rand(len(x), 1, dtype=th.float64).numpy() * cdf[:, -1:]
-        actions = (cdf <= uniforms).sum(axis=1)
+        if uniforms is None:
+            uniforms = th.rand(len(x), 1, dtype=th.float64).numpy()
+        actions = (cdf <= uniforms.reshape(-1, 1) * cdf[:, -1:]).sum(axis=1)
         values = run_mlp(vf, x) @ w_v + b_v
         return (actions, th.from_numpy(values.astype(np.float32)),
                 th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
+
+    @property
+    def draws_in_numpy(self) -> bool:
+        """Whether ``rollout_step`` runs in NumPy (and takes ``uniforms``)."""
+        return self._numpy_nets is not None
 
     def refresh_numpy_nets(self) -> None:
         """Views of the current parameters for ``rollout_step`` (None: it uses ``forward``)."""
@@ -149,6 +156,20 @@ class SeatPolicy(MaskableActorCriticPolicy):
         return self.value_net(latent_vf), log_prob, -p_log_p.sum(-1)
 
 
+def pipeline_groups(env: VecEnv) -> list[list[int]] | None:
+    """The copy groups for a pipelined rollout, or None where ``env`` cannot pipeline: its
+    base must step part of its copies (``HighwayVecEnv``), with two groups or more, and every
+    wrapper above it must leave the observations and masks as they are
+    (``keeps_observations``)."""
+    layer = env
+    while isinstance(layer, VecEnvWrapper):
+        if not getattr(layer, "keeps_observations", False):
+            return None
+        layer = layer.venv
+    groups = layer.copy_groups() if hasattr(layer, "copy_groups") else []
+    return groups if len(groups) > 1 else None
+
+
 class MAPPO(MaskablePPO):
     """MaskablePPO trained on occupied-slot samples only (see the module docstring).
 
@@ -160,8 +181,11 @@ class MAPPO(MaskablePPO):
 
     policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, pipeline_rollouts: bool = True, **kwargs) -> None:
+        """``pipeline_rollouts``: act for one group of env copies while the other steps
+        (``_pipelined_steps``; the same rollouts, faster) where the VecEnv allows it."""
         kwargs.setdefault("rollout_buffer_class", ActiveSlotRolloutBuffer)
+        self.pipeline_rollouts = pipeline_rollouts
         super().__init__(*args, **kwargs)
 
     def train(self) -> None:
@@ -175,26 +199,77 @@ class MAPPO(MaskablePPO):
         self.policy.refresh_numpy_nets()
         rollout_buffer.reset()
         callback.on_rollout_start()
-        pending = None  # the last step, stored while the next one is in flight
-        for _ in range(n_rollout_steps):
-            masks = (get_action_masks(env) if use_masking
-                     else np.ones((env.num_envs, int(self.action_space.n)), dtype=bool))
-            actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
-            env.step_async(actions)  # the workers step while the last step is stored
-            if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
-                env.step_wait()  # the step in flight is dropped, as if never taken
+        groups = pipeline_groups(env) if self.pipeline_rollouts else None
+        steps = (self._pipelined_steps(env, groups, n_rollout_steps, use_masking) if groups
+                 else self._steps(env, n_rollout_steps, use_masking))
+        for step, in_flight in steps:
+            if not self._store_step(callback, rollout_buffer, *step):
+                if in_flight:
+                    env.step_wait()  # the step in flight is dropped, as if never taken
                 return False
-            new_obs, rewards, dones, infos = env.step_wait()
-            pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs, masks,
-                       new_obs, rewards, dones, infos)
-            self._last_obs, self._last_episode_starts = new_obs, dones
-        if pending is not None and not self._store_step(callback, rollout_buffer, *pending):
-            return False
         with th.no_grad():  # the last observation's value; no action is taken from it
             values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))
         rollout_buffer.compute_returns_and_advantage(last_values=values, dones=self._last_episode_starts)
         callback.on_rollout_end()
         return True
+
+    def _steps(self, env: VecEnv, n_steps: int, use_masking: bool):
+        """The rollout's steps, each yielded (to be stored) while the next one is in flight."""
+        pending = None
+        for _ in range(n_steps):
+            masks = get_action_masks(env) if use_masking else self._all_legal(env.num_envs)
+            actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
+            env.step_async(actions)
+            if pending is not None:
+                yield pending, True
+            new_obs, rewards, dones, infos = env.step_wait()
+            pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs, masks,
+                       new_obs, rewards, dones, infos)
+            self._last_obs, self._last_episode_starts = new_obs, dones
+        if pending is not None:
+            yield pending, False
+
+    def _pipelined_steps(self, env: VecEnv, groups: list[list[int]], n_steps: int, use_masking: bool):
+        """``_steps`` with the copies in groups: the policy acts for a group as soon as its
+        copies are back and sends them their actions, while the other group still steps, so
+        neither the workers nor the learner wait for the slowest copy. The same decisions,
+        draws and buffer as ``_steps`` (tested)."""
+        base = env.unwrapped
+        rows = [base.seat_rows(copies) for copies in groups]
+        decision = None  # the step in flight: (obs, episode_starts, actions, values, log_probs, masks)
+        for t in range(n_steps):
+            acted = self._act_by_group(base, groups, rows, first=t == 0, use_masking=use_masking)
+            if decision is not None:  # every copy of the last step is in: through the wrappers
+                new_obs, rewards, dones, infos = env.step_wait()
+                yield (*decision, new_obs, rewards, dones, infos), True
+                self._last_obs, self._last_episode_starts = new_obs, dones
+            decision = (self._last_obs, self._last_episode_starts, *acted)
+        new_obs, rewards, dones, infos = env.step_wait()
+        self._last_obs, self._last_episode_starts = new_obs, dones
+        yield (*decision, new_obs, rewards, dones, infos), False
+
+    def _act_by_group(self, base, groups, rows, first: bool, use_masking: bool):
+        """One decision for every seat, group by group: wait for the group's copies, act, send
+        them their actions. The uniforms of the draw are taken for all seats at once, in seat
+        order, so they are the ones ``rollout_step`` would draw for the whole step."""
+        n = base.num_envs
+        uniforms = th.rand(n, 1, dtype=th.float64).numpy() if self.policy.draws_in_numpy else None
+        actions, values = np.empty(n, dtype=np.int64), np.empty((n, 1), dtype=np.float32)
+        log_probs, masks = np.empty(n, dtype=np.float32), np.empty((n, int(self.action_space.n)), dtype=bool)
+        for copies, r in zip(groups, rows):
+            if first:
+                obs, mask = self._last_obs[r], base.action_masks()[r]
+            else:
+                obs, mask = base.receive_copies(copies)
+            if not use_masking:
+                mask = self._all_legal(len(r))
+            a, v, log_p = self.policy.rollout_step(obs, mask, None if uniforms is None else uniforms[r])
+            base.send_copies(copies, a)
+            actions[r], values[r], log_probs[r], masks[r] = a, v.numpy(), log_p.numpy(), mask
+        return actions, th.from_numpy(values), th.from_numpy(log_probs), masks
+
+    def _all_legal(self, n: int) -> np.ndarray:
+        return np.ones((n, int(self.action_space.n)), dtype=bool)
 
     def _store_step(self, callback, rollout_buffer, obs, episode_starts, actions, values, log_probs,
                     action_masks, new_obs, rewards, dones, infos) -> bool:
