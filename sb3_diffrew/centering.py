@@ -74,6 +74,18 @@ class VecReturnScaling(VecNormalize):
     def __init__(self, venv, gamma: float) -> None:
         super().__init__(venv, norm_obs=False, norm_reward=True, gamma=gamma)
 
+    def step_wait(self):
+        """VecNormalize 2.9's ``step_wait`` without its observation part: with ``norm_obs=False``
+        that part only deep-copied the observations and every terminal observation, ~50 us a
+        step in the learner. The same statistics and rewards (tested)."""
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.old_obs, self.old_reward = obs, rewards
+        if self.training:
+            self._update_reward(rewards)
+        rewards = self.normalize_reward(rewards)
+        self.returns[dones] = 0
+        return obs, rewards, dones, infos
+
     def get_reward_state(self) -> dict[str, float]:
         rms = self.ret_rms
         return {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}

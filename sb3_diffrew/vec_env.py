@@ -17,6 +17,7 @@ from __future__ import annotations
 import gc
 import multiprocessing as mp
 import os
+import pickle
 import traceback
 from collections.abc import Sequence
 from typing import Any
@@ -47,20 +48,32 @@ def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
     env = SeatedHighway(**env_args)
     try:
         while True:
-            cmd, data = conn.recv()
-            if cmd == "step":
-                conn.send(env.step(data))
-            elif cmd == "reset":
-                conn.send(env.reset(*data))
+            message = conn.recv_bytes()
+            if message.startswith(STEP):  # the hot path: raw int64 actions, no pickle
+                _reply(conn, env.step(np.frombuffer(message, dtype=np.int64, offset=len(STEP))))
+                continue
+            cmd, data = pickle.loads(message)
+            if cmd == "reset":
+                _reply(conn, env.reset(*data))
             elif cmd == "close":
                 break
     except (KeyboardInterrupt, EOFError):
         pass
     except Exception:  # noqa: BLE001 - the learner raises it with this traceback
-        conn.send(("error", traceback.format_exc()))
+        _reply(conn, ("error", traceback.format_exc()))
     finally:
         env.close()
         conn.close()
+
+
+# Messages on a worker's pipe: a step is this prefix and the seats' actions as raw int64 (a
+# pickled ("step", array) cost ~7 us to write and ~3 to read); the rest, and every reply, are
+# plain pickles (multiprocessing's own send/recv pickle through a slower ForkingPickler).
+STEP = b"step\0\0\0\0"
+
+
+def _reply(conn, obj) -> None:
+    conn.send_bytes(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 class _LocalCopy:
@@ -92,11 +105,15 @@ class _RemoteCopy:
         child.close()
 
     def send(self, message) -> None:
-        self.conn.send(message)
+        cmd, data = message
+        if cmd == "step":
+            self.conn.send_bytes(STEP + np.asarray(data, dtype=np.int64).tobytes())
+        else:
+            _reply(self.conn, message)
 
     def recv(self) -> SeatStep:
         try:
-            out = self.conn.recv()
+            out = pickle.loads(self.conn.recv_bytes())
         except EOFError:
             raise RuntimeError(f"env worker {self.process.pid} died (exit code "
                                f"{self.process.exitcode})") from None
@@ -106,7 +123,7 @@ class _RemoteCopy:
 
     def close(self) -> None:
         try:
-            self.conn.send(("close", None))
+            self.send(("close", None))
         except (BrokenPipeError, OSError):
             pass
         self.process.join(timeout=10)

@@ -77,3 +77,41 @@ def test_mappo_return_scaling_shrinks_rewards_and_round_trips_through_resume(tmp
         assert max(seen) <= 10.0  # scaled and clipped as SB3's VecNormalize does
     finally:
         venv.close()
+
+
+def test_return_scaling_gives_sb3s_vecnormalize_rewards_and_statistics():
+    """VecReturnScaling's lean step_wait (no observation copies) against SB3's VecNormalize
+    with norm_obs=False on the same seeded run: the same rewards, flags, observations,
+    terminal observations and running statistics."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_diffrew.centering import VecReturnScaling
+    from sb3_diffrew.vec_env import make_vec_env
+
+    cfg = HighwayConfig(penetration=0.5, episode_steps=40)
+    ours = VecReturnScaling(make_vec_env(cfg, "dr", n_envs=1, n_seats=4), gamma=0.98)
+    sb3 = VecNormalize(make_vec_env(cfg, "dr", n_envs=1, n_seats=4), norm_obs=False,
+                       norm_reward=True, gamma=0.98)
+    try:
+        for venv in (ours, sb3):
+            venv.seed(2)
+            venv.reset()
+        rng, ends, largest = np.random.default_rng(0), 0, 0.0
+        for _ in range(120):
+            masks = ours.venv.action_masks()
+            actions = np.array([rng.choice(np.flatnonzero(m)) for m in masks])
+            a, b = ours.step(actions), sb3.step(actions)
+            largest = max(largest, float(np.abs(a[1]).max()))
+            for x, y in zip(a[:3], b[:3]):
+                assert np.array_equal(x, y) and x.dtype == y.dtype
+            for info_a, info_b in zip(a[3], b[3]):
+                assert info_a.keys() == info_b.keys()
+                if "terminal_observation" in info_a:
+                    ends += 1
+                    assert np.array_equal(info_a["terminal_observation"], info_b["terminal_observation"])
+        assert ends and largest > 0.1  # episode ends and real rewards were compared
+        assert (ours.ret_rms.mean, ours.ret_rms.var, ours.ret_rms.count) == \
+            (sb3.ret_rms.mean, sb3.ret_rms.var, sb3.ret_rms.count)
+    finally:
+        ours.close()
+        sb3.close()
