@@ -37,6 +37,24 @@ def test_position_reward_is_the_directional_derivative_of_the_potential():
     np.testing.assert_allclose(exact, numeric, rtol=1e-6, atol=1e-12)
 
 
+def test_one_cav_position_reward_is_the_vectorised_one_to_the_last_bit():
+    """DR computes each CAV's r_p in Python floats (position_reward_one); it must give the
+    vectorised position_reward's values exactly, in every lateral case and parameter set."""
+    from sb3_diffrew.rewards.potential import position_reward_one
+
+    rng = np.random.default_rng(0)
+    n = 20_000
+    x, lane = rng.uniform(-5.0, 260.0, n), rng.integers(0, 4, n)
+    v_x, v_y = rng.uniform(0.0, 25.0, n), rng.integers(-1, 2, n)
+    bands = np.array([LEFT_BAND, STRAIGHT_BAND, RIGHT_BAND], dtype=np.float64)[rng.integers(0, 3, n)]
+    for length, sigma, zeta in ((L, SIGMA, ZETA), (230.0, 45.5, 0.3), (250.0, 60.0, 0.0)):
+        vectorised = position_reward(x, lane, v_x, v_y, bands[:, 0], bands[:, 1], length, sigma, zeta)
+        one = [position_reward_one(*args, length, sigma, zeta) for args in zip(
+            x.tolist(), lane.tolist(), v_x.tolist(), v_y.tolist(), bands[:, 0].tolist(),
+            bands[:, 1].tolist())]
+        assert np.array_equal(vectorised, np.array(one))
+
+
 def test_forward_motion_is_rewarded_more_near_the_end_of_the_road():
     # df/dx = f (l - x) / sigma^2 grows up to x = l - sigma (190 m), then falls to 0 at l.
     x = np.linspace(0.0, L - SIGMA, 20)

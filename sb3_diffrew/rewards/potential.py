@@ -16,6 +16,8 @@ move from a target lane is taken as leaving it: dd/dy = sign(v_y), so the latera
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -62,3 +64,20 @@ def position_reward(
     """r_p = v . grad f_p (Eq. 22) for each CAV; arrays broadcast."""
     dfdx, dfdy = potential_gradient(x, lane, target_lo, target_hi, v_y, road_length, sigma, zeta)
     return np.asarray(v_x, dtype=np.float64) * dfdx + np.asarray(v_y, dtype=np.float64) * dfdy
+
+
+def position_reward_one(
+    x: float, lane: float, v_x: float, v_y: float, target_lo: float, target_hi: float,
+    road_length: float = 250.0, sigma: float = 60.0, zeta: float = 1.0,
+) -> float:
+    """:func:`position_reward` of one CAV, in Python floats: the same operations in the same
+    order, and NumPy's ``exp``, so the same value to the last bit (tested). DR computes each
+    step's handful of CAVs this way: ~2 us a CAV against ~25 us of NumPy calls a step."""
+    below, above = target_lo - lane, lane - target_hi
+    lateral = zeta * max(max(below, 0.0), above) + 1.0
+    ahead = road_length - x
+    f = float(np.exp(-(ahead * ahead) / (2.0 * sigma**2))) / lateral
+    dfdx = f * ahead / sigma**2
+    dd_dy = -1.0 if below > 0.0 else 1.0 if above > 0.0 else math.copysign(1.0, v_y) if v_y else 0.0
+    dfdy = -zeta * f / lateral * dd_dy
+    return v_x * dfdx + v_y * dfdy

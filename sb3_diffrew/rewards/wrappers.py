@@ -15,7 +15,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from .config import RewardConfig
-from .potential import position_reward
+from .potential import position_reward_one
 
 Components = dict[str, float]
 
@@ -179,30 +179,33 @@ class DifferentiatedReward(TeamRewardWrapper):
     def __init__(self, env, config: RewardConfig | None = None) -> None:
         super().__init__(env, config)
         self._vehicle_length = env.unwrapped.config.cav_length
+        self._lo_of, self._hi_of = self._target_lo.tolist(), self._target_hi.tolist()
 
     def team_reward(self, record: dict[str, Any]) -> Components:
         c = self.reward_config
         w1, w2, w3, w4 = c.dr_omega
-        lon = record["action"] % 3
-        speed = record["v"] if c.dr_keep_speed_on == "post" else record["v_prev"]
-        r_a = (lon == 2) | ((lon == 1) & (speed > c.dr_keep_speed))
-        goal = record["goal"]
-        lo, hi = self._target_lo[goal], self._target_hi[goal]
-        r_p = position_reward(
-            record["x_prev"], record["lane_prev"], record["v"], record["lane_change"], lo, hi,
-            c.dr_road_length or self._road_length, c.dr_sigma, c.dr_zeta,
-        )
+        # Per CAV in Python floats: a step has a handful of CAVs, where each NumPy call costs
+        # more than its arithmetic (position_reward_one: bitwise position_reward's values).
+        speeds = (record["v"] if c.dr_keep_speed_on == "post" else record["v_prev"]).tolist()
+        r_a = [lon == 2 or (lon == 1 and speed > c.dr_keep_speed)
+               for lon, speed in zip((record["action"] % 3).tolist(), speeds)]
+        road_length = c.dr_road_length or self._road_length
+        r_p = [position_reward_one(x, lane, v_x, v_y, self._lo_of[g], self._hi_of[g], road_length,
+                                   c.dr_sigma, c.dr_zeta)
+               for x, lane, v_x, v_y, g in zip(record["x_prev"].tolist(), record["lane_prev"].tolist(),
+                                               record["v"].tolist(), record["lane_change"].tolist(),
+                                               record["goal"].tolist())]
         road_v = record["road_v"]
         norm = c.dr_flow_norm or self._speed_limit
         flow_sum = float(road_v.sum())  # array methods: np.sum's dispatch costs more here
         r_flow = (flow_sum if c.dr_flow == "sum" else
                   flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
-        self._own = w1 * r_a + w2 * r_p + c.dr_arrival * arrived  # each CAV's own terms
+        self._terms = (r_a, r_p, arrived)  # each CAV's own terms, for per-CAV credit
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         return {
-            "action": w1 * float(r_a.sum()) / per_cav,
-            "position": w2 * float(r_p.sum()) / per_cav,
+            "action": w1 * float(sum(r_a)) / per_cav,
+            "position": w2 * float(np.array(r_p).sum()) / per_cav,  # NumPy's summation order
             "flow": w3 * r_flow,
             "safety": w4 * self._safety(record),
             # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
@@ -229,9 +232,13 @@ class DifferentiatedReward(TeamRewardWrapper):
         return float(np.sum(np.nan_to_num(headway, nan=np.inf) < self.reward_config.dr_headway))
 
     def agent_rewards(self, record: dict[str, Any], components: Components) -> np.ndarray | None:
-        if self.reward_config.dr_team:
+        c = self.reward_config
+        if c.dr_team:
             return None
-        return self._own + components["flow"] + components["safety"]
+        r_a, r_p, arrived = self._terms
+        w1, w2 = c.dr_omega[:2]
+        own = w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
+        return own + components["flow"] + components["safety"]
 
 
 class CallableReward(TeamRewardWrapper):
