@@ -178,6 +178,9 @@ class HighwayVecEnv(VecEnv):
     # --- SB3 VecEnv API -----------------------------------------------------------------
     def reset(self) -> np.ndarray:
         seed, self._pending_seed = self._pending_seed, None
+        for c in self._in_flight:  # a step still in flight (an interrupted rollout): dropped
+            if self._received[c] is None:
+                self.copies[c].recv()
         self._in_flight, self._received = [], [None] * self.n_copies
         for c in self._send_order:
             self.copies[c].send(("reset", (None if seed is None else seed + c,)))

@@ -296,3 +296,44 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
     assert len(np.unique(pipelined["actions"])) > 3  # the policy's draws, not one action
     for key in pipelined:
         assert np.array_equal(pipelined[key], stepwise[key]), key
+
+
+def test_a_callback_stopping_a_pipelined_rollout_leaves_no_step_in_flight():
+    """A callback that stops training mid-rollout: the pipelined loop drops the step in
+    flight, so the VecEnv steps on normally afterwards (nothing stale left in the pipes)."""
+    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+
+    from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
+
+    hp = {**DEFAULTS["mappo"], "n_steps_episodes": 3.0, "batch_size": 16}
+    env = make_algo_env("mappo", hp, HighwayConfig(penetration=0.5, episode_steps=15), "dr",
+                        None, n_envs=3, n_seats=4, in_process=True)
+    try:
+        model = build_model("mappo", env, hp, 15, 4, seed=0, device="cpu")
+        model.learn(10_000, callback=StopTrainingOnMaxEpisodes(max_episodes=2))
+        assert model.num_timesteps < 45 * 12  # stopped inside the first rollout
+        assert not env.unwrapped._in_flight  # the dropped step was received
+        obs = env.reset()
+        for _ in range(20):
+            obs, _, _, _ = env.step(np.full(env.num_envs, 4))
+        assert obs.shape == (12, 50)
+    finally:
+        env.close()
+
+
+def test_rollouts_pipeline_only_through_wrappers_that_keep_the_observations():
+    """The central critic appends the global state to the observations: its rollouts go step
+    by step; reward-only wrappers (return scaling, CR's centering) let them pipeline; one copy
+    has nothing to pipeline with."""
+    from sb3_diffrew.algos import DEFAULTS, make_algo_env
+    from sb3_diffrew.algos.mappo import pipeline_groups
+
+    cfg = HighwayConfig(penetration=0.5, episode_steps=15)
+    for central, n_envs, reward, pipelined in ((True, 2, "dr", False), (False, 2, "cr", True),
+                                               (False, 1, "dr", False)):
+        hp = {**DEFAULTS["mappo"], "central_critic": central}
+        env = make_algo_env("mappo", hp, cfg, reward, None, n_envs=n_envs, n_seats=4, in_process=True)
+        try:
+            assert (pipeline_groups(env) is not None) == pipelined, (central, n_envs, reward)
+        finally:
+            env.close()
