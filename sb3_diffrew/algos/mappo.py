@@ -163,7 +163,8 @@ def pipeline_groups(env: VecEnv) -> list[list[int]] | None:
     (``keeps_observations``)."""
     layer = env
     while isinstance(layer, VecEnvWrapper):
-        if not getattr(layer, "keeps_observations", False):
+        # The class's own flag: SB3's VecEnvWrapper forwards unknown attributes to the env below.
+        if not getattr(type(layer), "keeps_observations", False):
             return None
         layer = layer.venv
     groups = layer.copy_groups() if hasattr(layer, "copy_groups") else []
