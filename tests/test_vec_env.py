@@ -202,17 +202,19 @@ def test_copy_zero_in_this_process_simulates_what_a_worker_does():
     assert all(np.array_equal(a, b) for a, b in zip(here, workers))
 
 
-def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse():
+@pytest.mark.parametrize("in_process", [True, False])
+def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse(in_process):
     """MAPPO's pipelined rollouts send and receive groups of copies; step_wait still returns
     every copy's step, the same as stepping all copies at once. Sending a copy that is still
     stepping, or receiving its next step before step_wait returned the last, is refused."""
     def rollout(grouped: bool):
-        env = make_vec_env(CFG, "dr", n_envs=3, in_process=True)
+        env = make_vec_env(CFG, "dr", n_envs=3, in_process=in_process)
         env.seed(5)
         out = [env.reset()]
         try:
             groups = env.copy_groups()
-            assert sorted(c for g in groups for c in g) == [0, 1, 2] and len(groups) == 2
+            # the workers, then copy 0 in this process; all in workers: two halves
+            assert groups == ([[1, 2], [0]] if in_process else [[0, 1], [2]])
             for t in range(30):
                 masks = env.action_masks()
                 actions = np.array([np.flatnonzero(m)[t % m.sum()] for m in masks])
