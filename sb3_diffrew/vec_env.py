@@ -220,18 +220,12 @@ class HighwayVecEnv(VecEnv):
 
     # --- stepping part of the copies (MAPPO's pipelined rollouts) ----------------------------
     def copy_groups(self) -> list[list[int]]:
-        """The copies in groups for pipelined stepping (the learner acts for one group while
-        the other steps), in send order: the workers, then the copy in this process (it steps
-        while they do: ~4 % faster than halves, measured); without one, two halves. One group
-        when there is a single copy."""
+        """The copies in two groups for pipelined stepping (the learner acts for one group
+        while the other steps): halves of the send order (the workers first, then the copy in
+        this process; workers-then-local-copy measured no faster). One group for one copy."""
         order = self._send_order
-        if len(order) == 1:
-            return [order]
-        local = [c for c in order if isinstance(self.copies[c], _LocalCopy)]
-        if local:
-            return [[c for c in order if c not in local], local]
         half = (len(order) + 1) // 2
-        return [order[:half], order[half:]]
+        return [order[:half], order[half:]] if len(order) > 1 else [order]
 
     def seat_rows(self, copies: Sequence[int]) -> np.ndarray:
         """The sub-env indices (rows of observations, masks, actions) of ``copies``."""
