@@ -171,6 +171,7 @@ class HighwayVecEnv(VecEnv):
         self._team = np.full(n_envs, np.nan)
         self._acted = np.zeros(n, dtype=bool)
         self._pending_seed: int | None = None
+        self._rows_of: dict[tuple[int, ...], np.ndarray] = {}  # seat_rows' answers
         self._in_flight: list[int] = []  # copies sent a step, not yet received
         self._received: list[SeatStep | None] = [None] * n_envs  # received, not yet returned
         self.closed = False
@@ -195,7 +196,9 @@ class HighwayVecEnv(VecEnv):
 
     def step_wait(self):
         # The copies whose step is not in yet (all of them, unless the step was pipelined).
-        self.receive_copies([c for c in self._in_flight if self._received[c] is None])
+        missing = [c for c in self._in_flight if self._received[c] is None]
+        if missing:
+            self.receive_copies(missing)
         m = self.n_seats
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
@@ -229,7 +232,13 @@ class HighwayVecEnv(VecEnv):
 
     def seat_rows(self, copies: Sequence[int]) -> np.ndarray:
         """The sub-env indices (rows of observations, masks, actions) of ``copies``."""
-        return (np.asarray(copies, dtype=np.int64)[:, None] * self.n_seats + np.arange(self.n_seats)).ravel()
+        key = tuple(copies)
+        rows = self._rows_of.get(key)
+        if rows is None:  # a few groups, asked for every step: computed once each
+            rows = (np.asarray(key, dtype=np.int64)[:, None] * self.n_seats + np.arange(self.n_seats)).ravel()
+            rows.flags.writeable = False
+            self._rows_of[key] = rows
+        return rows
 
     def send_copies(self, copies: Sequence[int], actions: np.ndarray) -> None:
         """Step ``copies`` with ``actions`` (their seats' rows, in the order of ``copies``);
