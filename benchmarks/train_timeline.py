@@ -3,10 +3,14 @@
     python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [-- extra train.py args]
 
 Runs ``train.py`` in this process (evaluation off) with timers around the learner's pieces:
-the VecEnv's ``step_async`` (the workers get their actions, then copy 0 steps here) and
-``step_wait`` (waiting for the workers and reading their messages), the algorithm's update,
-and its acting (MAPPO: ``SeatPolicy.rollout_step``; MADQN: ``MADQN.predict``; QMIX:
-``QMIXPolicy.q_step``). Lines ``<piece>_s=<total> <piece>_us_per_call=<mean> calls=<n>``.
+the VecEnv's ``send_copies`` (a group of copies gets its actions; copy 0 steps here when it
+is in the group: ``local_copy_step``, resets included) and ``receive_copies`` (waiting for a
+group's workers and reading their messages), which MAPPO's pipelined rollouts call group by
+group and ``step_async`` / ``step_wait`` for all copies at once (MADQN, QMIX); ``step_wait``;
+the algorithm's update; and its acting (MAPPO: ``SeatPolicy.rollout_step``, once per group; MADQN:
+``MADQN.predict``; QMIX: ``QMIXPolicy.q_step``). Lines
+``<piece>_s=<total> <piece>_us_per_call=<mean> calls=<n>``, then the learner's CPU time
+against the wall time of ``learn`` (``learner_busy_share``: the rest it waited).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
 from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
 from sb3_diffrew.qmix import QMIX  # noqa: E402
 from sb3_diffrew.qmix.policies import QMIXPolicy  # noqa: E402
-from sb3_diffrew.vec_env import HighwayVecEnv  # noqa: E402
+from sb3_diffrew.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
 
 PIECES = {
     "mappo": [(SeatPolicy, "rollout_step", "act"), (MAPPO, "train", "update")],
@@ -55,10 +59,23 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=60)
     args, extra = parser.parse_known_args()
     seconds, calls = Counter(), Counter()
-    timed(HighwayVecEnv, "step_async", "step_async", seconds, calls)
-    timed(HighwayVecEnv, "step_wait", "step_wait", seconds, calls)
+    for name in ("send_copies", "receive_copies", "step_wait"):
+        timed(HighwayVecEnv, name, name, seconds, calls)
+    timed(_LocalCopy, "send", "local_copy_step", seconds, calls)
     for owner, name, label in PIECES[args.algo]:
         timed(owner, name, label, seconds, calls)
+    learn_cpu = {}
+    algo_class = {"mappo": MAPPO, "madqn": MADQN, "qmix": QMIX}[args.algo]
+    inner_learn = algo_class.learn
+
+    def learn(self, *a, **kw):
+        cpu, wall = time.process_time(), time.perf_counter()
+        try:
+            return inner_learn(self, *a, **kw)
+        finally:
+            learn_cpu["cpu"], learn_cpu["wall"] = time.process_time() - cpu, time.perf_counter() - wall
+
+    algo_class.learn = learn
     with tempfile.TemporaryDirectory() as tmp:
         sys.argv = ["train.py", "--algo", args.algo, "--episodes", str(args.episodes),
                     "--eval-every", "0", "--no-progress", "--run-dir", tmp, "--run-name", "t",
@@ -71,10 +88,12 @@ def main() -> None:
                 raise
         wall = time.perf_counter() - start
     print(f"wall_s={wall:.2f}")
-    for label in ("step_async", "step_wait", "act", "update"):
+    for label in ("send_copies", "local_copy_step", "receive_copies", "step_wait", "act", "update"):
         n = max(calls[label], 1)
         print(f"{label}_s={seconds[label]:.2f} {label}_us_per_call={seconds[label] / n * 1e6:.0f} "
               f"calls={calls[label]}")
+    print(f"learn_wall_s={learn_cpu['wall']:.2f} learner_cpu_s={learn_cpu['cpu']:.2f} "
+          f"learner_busy_share={learn_cpu['cpu'] / learn_cpu['wall']:.2f}")
 
 
 if __name__ == "__main__":
