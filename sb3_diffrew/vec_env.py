@@ -10,6 +10,13 @@ happened (a done seat, an episode's end). ``in_process=True`` runs copy 0 in thi
 Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
 (one row per copy, for QMIX's mixer and MAPPO's central critic) and ``team_rewards()`` (for
 CR's learner-side centering, :mod:`sb3_diffrew.centering`).
+
+Stepping part of the copies (MAPPO's pipelined rollouts): ``copy_groups()`` splits the copies
+in two; ``send_copies(group, actions)`` steps a group, ``receive_copies(group)`` waits for it
+and returns its seats' next observations and masks, so the learner can act for one group while
+the other steps. ``step_wait()`` then returns the whole step, as if ``step_async`` had sent
+it: wrappers above see whole steps only. ``step_async``/``step_wait`` are the same calls for
+all copies at once.
 """
 
 from __future__ import annotations

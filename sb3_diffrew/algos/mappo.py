@@ -174,10 +174,17 @@ def pipeline_groups(env: VecEnv) -> list[list[int]] | None:
 class MAPPO(MaskablePPO):
     """MaskablePPO trained on occupied-slot samples only (see the module docstring).
 
-    Its rollout loop is sb3-contrib 2.9's ``collect_rollouts`` with one change of order: a
-    step is stored (buffer, callbacks, the time-limit bootstrap) while the env workers step
-    the next one, instead of before sending them its actions. The buffer, the callbacks and
-    the learning are the same; the learner's bookkeeping no longer leaves the workers idle.
+    Its rollout loop is sb3-contrib 2.9's ``collect_rollouts`` with two changes of order,
+    neither of which changes the buffer, the callbacks or the learning (both tested bit for
+    bit):
+
+    - a step is stored (buffer, callbacks, the time-limit bootstrap) while the env copies
+      step the next one, instead of before sending them its actions;
+    - pipelined (``pipeline_rollouts``, where the VecEnv can step part of its copies): the
+      policy acts for one group of copies as soon as that group is back and sends it its
+      actions while the other group still steps; the draws are taken for all seats at once,
+      so they are the step-by-step loop's. MAPPO at 4 copies: ~1.1x env steps/s
+      (``benchmarks/train_speed.py``).
     """
 
     policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
