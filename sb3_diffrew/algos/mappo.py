@@ -183,8 +183,8 @@ class MAPPO(MaskablePPO):
     - pipelined (``pipeline_rollouts``, where the VecEnv can step part of its copies): the
       policy acts for one group of copies as soon as that group is back and sends it its
       actions while the other group still steps; the draws are taken for all seats at once,
-      so they are the step-by-step loop's. MAPPO at 4 copies: ~1.1x env steps/s
-      (``benchmarks/train_speed.py``).
+      so they are the step-by-step loop's. Neither the learner nor the workers then wait
+      for the slowest copy before the next decision.
     """
 
     policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
