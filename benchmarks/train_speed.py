@@ -7,8 +7,9 @@ For each algorithm, ``train.py`` runs in a subprocess with its defaults (greedy 
 off, so only training is timed); its ``progress.csv`` gives the seconds at which each episode
 ended, and the rate is env steps (180 per episode of one copy) between the first and the last
 logged episode over the seconds between them (start-up and SUMO warm-up excluded, and stated).
-The env-alone rate comes from ``benchmarks/env_speed.py``'s loop, run right before each
-training run. Last line per algorithm:
+The env-alone rate comes from ``benchmarks/env_speed.py``'s loop, run right before and right
+after each training run (their mean: one loop on a shared machine swings by 20 %; both are
+printed). Last line per algorithm:
 ``algo=<a> train_env_steps_per_s=<n> env_only_steps_per_s=<n> ratio=<n>``.
 
 ``--baseline-ref 3afae9a`` also times that commit's ``train.py`` (a temporary git worktree, the
@@ -73,8 +74,11 @@ def main() -> None:
                            check=True, cwd=ROOT, capture_output=True)
         try:
             for algo in args.algos:
-                env_only = env_loop(cfg, args.env_steps, seed=0)
+                before = env_loop(cfg, args.env_steps, seed=0)
                 train, startup = train_rate(algo, args.episodes, extra, Path(tmp) / "runs")
+                after = env_loop(cfg, args.env_steps, seed=0)
+                env_only = (before + after) / 2
+                print(f"# {algo}: env alone {before:.0f} before and {after:.0f} after training")
                 print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final "
                       f"save) {startup:.1f} s")
                 if base_root is not None:
