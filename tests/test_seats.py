@@ -196,10 +196,11 @@ def test_numpy_rollout_step_samples_the_policys_distribution_with_its_values_and
     first = policy.rollout_step(obs, masks)[0]
     th.manual_seed(1)
     assert np.array_equal(first, policy.rollout_step(obs, masks)[0])
-    # After an optimiser step the views follow the parameters.
+    # After an optimiser step, refreshed (as every rollout does) the NumPy nets follow it.
     policy.optimizer.zero_grad()
     policy.evaluate_actions(th.as_tensor(obs), th.as_tensor(actions), th.as_tensor(masks))[0].sum().backward()
     policy.optimizer.step()
+    policy.refresh_numpy_nets()
     new_values = policy.rollout_step(obs, masks)[1]
     assert th.allclose(new_values, policy.predict_values(th.as_tensor(obs)).detach(), atol=1e-5)
     assert not th.allclose(new_values, values, atol=1e-4)
@@ -256,22 +257,23 @@ def test_numpy_rollout_step_of_the_central_critic_reads_the_actors_part_only():
 
 
 def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
-    """With three copies in two groups (the policy acts for one while the other steps), the
-    rollout through the reward scaling and CR's centering is the one the step-by-step loop
-    collects: the same draws, buffer and time-limit bootstraps, bit for bit."""
+    """With four copies in two groups of 16 seats (the policy acts for one while the other
+    steps), two rollouts with an update between them, through the reward scaling and CR's
+    centering, are the ones the step-by-step loop collects: the same draws, values,
+    log-probabilities, buffer and time-limit bootstraps, bit for bit."""
     from stable_baselines3.common.callbacks import CallbackList
 
     from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
     from sb3_diffrew.algos.mappo import pipeline_groups
 
-    hp = {**DEFAULTS["mappo"], "n_steps_episodes": 3.0, "batch_size": 16}
+    hp = {**DEFAULTS["mappo"], "n_steps_episodes": 2.0, "batch_size": 64}
     buffers = []
     for pipelined in (True, False):
-        env = make_algo_env("mappo", hp, HighwayConfig(penetration=0.5, episode_steps=15), "cr",
-                            None, n_envs=3, n_seats=4, in_process=True)
+        env = make_algo_env("mappo", hp, HighwayConfig(penetration=0.5, episode_steps=45), "cr",
+                            None, n_envs=4, n_seats=8, in_process=True)
         try:
-            assert pipeline_groups(env) == [[1, 2], [0]]  # the workers first, copy 0 here
-            model = build_model("mappo", env, hp, 15, 4, seed=3, device="cpu")
+            assert pipeline_groups(env) == [[1, 2], [3, 0]]  # the workers first, copy 0 here
+            model = build_model("mappo", env, hp, 45, 8, seed=3, device="cpu")
             model.pipeline_rollouts = pipelined
             base, sends = env.unwrapped, []
 
@@ -281,21 +283,24 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
 
             base.send_copies = counted
             model.set_logger(configure(None, []))
-            _, callback = model._setup_learn(45 * 12, CallbackList([]))
-            model.collect_rollouts(env, callback, model.rollout_buffer, 45)
-            buf = model.rollout_buffer
-            buffers.append({k: getattr(buf, k).copy() for k in (
-                "observations", "actions", "rewards", "episode_starts", "values", "log_probs",
-                "advantages", "returns", "action_masks")}
-                | {"steps": model.num_timesteps, "last_obs": model._last_obs.copy()})
-            assert len(sends) == 45 * (2 if pipelined else 1)  # two groups a step, or all at once
+            _, callback = model._setup_learn(10**6, CallbackList([]))
+            for _ in range(2):
+                model.collect_rollouts(env, callback, model.rollout_buffer, 90)
+                buf = model.rollout_buffer
+                buffers.append({k: getattr(buf, k).copy() for k in (
+                    "observations", "actions", "rewards", "episode_starts", "values", "log_probs",
+                    "advantages", "returns", "action_masks")}
+                    | {"steps": model.num_timesteps, "last_obs": model._last_obs.copy()})
+                model.train()
+            assert len(sends) == 180 * (2 if pipelined else 1)  # two groups a step, or all at once
         finally:
             env.close()
-    pipelined, stepwise = buffers
-    assert pipelined["episode_starts"][1:].any()  # episode ends lie inside the rollout
-    assert len(np.unique(pipelined["actions"])) > 3  # the policy's draws, not one action
-    for key in pipelined:
-        assert np.array_equal(pipelined[key], stepwise[key]), key
+    pipelined, stepwise = buffers[:2], buffers[2:]
+    assert pipelined[0]["episode_starts"][1:].any()  # episode ends lie inside the rollout
+    assert len(np.unique(pipelined[1]["actions"])) > 3  # the policy's draws, not one action
+    for ours, theirs in zip(pipelined, stepwise):
+        for key in ours:
+            assert np.array_equal(ours[key], theirs[key]), key
 
 
 def test_a_callback_stopping_a_pipelined_rollout_leaves_no_step_in_flight():

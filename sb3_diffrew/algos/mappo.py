@@ -139,10 +139,14 @@ class SeatPolicy(MaskableActorCriticPolicy):
         if (not all(type(e) is FlattenExtractor for e in extractors) or self.device.type != "cpu"
                 or (type(self.mlp_extractor) is not MlpExtractor and actor_dim is None)):
             return
-        nets = [numpy_layers(self.mlp_extractor.policy_net), numpy_layers(self.mlp_extractor.value_net)]
+        # Copies, refreshed every rollout (the parameters do not change within one): row by row
+        # the same results however many rows a call gets (linear_view), so a pipelined rollout
+        # acting group by group makes the step-by-step loop's decisions, bit for bit.
+        nets = [numpy_layers(self.mlp_extractor.policy_net, copy=True),
+                numpy_layers(self.mlp_extractor.value_net, copy=True)]
         if None in nets:
             return
-        heads = [linear_view(lin) for lin in (self.action_net, self.value_net)]
+        heads = [linear_view(lin, copy=True) for lin in (self.action_net, self.value_net)]
         self._numpy_nets = (actor_dim, *nets, *heads)
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,

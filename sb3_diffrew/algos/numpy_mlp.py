@@ -15,12 +15,13 @@ import torch as th
 Layers = list  # (W^T, b) pairs and activation names, in order
 
 
-def numpy_layers(net: th.nn.Sequential) -> Layers | None:
-    """Views of an MLP of Linear / Tanh / ReLU modules, or None for anything else."""
+def numpy_layers(net: th.nn.Sequential, copy: bool = False) -> Layers | None:
+    """Views of an MLP of Linear / Tanh / ReLU modules, or None for anything else; ``copy``:
+    C-ordered copies of the weights instead (see :func:`linear_view`)."""
     layers: Layers = []
     for module in net:
         if isinstance(module, th.nn.Linear):
-            layers.append(linear_view(module))
+            layers.append(linear_view(module, copy))
         elif isinstance(module, (th.nn.Tanh, th.nn.ReLU)):
             layers.append(type(module).__name__)
         else:
@@ -28,8 +29,14 @@ def numpy_layers(net: th.nn.Sequential) -> Layers | None:
     return layers
 
 
-def linear_view(module: th.nn.Linear) -> tuple[np.ndarray, np.ndarray]:
-    return module.weight.detach().numpy().T, module.bias.detach().numpy()
+def linear_view(module: th.nn.Linear, copy: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(W^T, b) of ``module``: views, or with ``copy`` a C-ordered copy of W^T. OpenBLAS's
+    product with the transposed view rounds a row differently depending on how many rows
+    the input has (measured, NumPy 2.4); with the C-ordered copy each row's result is the same
+    whatever rows it comes with, so acting for a group of copies gives the whole step's
+    values. Copies do not follow optimiser steps: refresh them after each update."""
+    weight_t = module.weight.detach().numpy().T
+    return (np.ascontiguousarray(weight_t) if copy else weight_t), module.bias.detach().numpy()
 
 
 def run_mlp(layers: Layers, x: np.ndarray) -> np.ndarray:
