@@ -206,6 +206,10 @@ class HighwayVecEnv(VecEnv):
         missing = [c for c in self._in_flight if self._received[c] is None]
         if missing:
             self.receive_copies(missing)
+        if any(out is None for out in self._received):
+            unsent = [c for c, out in enumerate(self._received) if out is None]
+            raise RuntimeError(f"step_wait() with copies {unsent} not sent this step: send every "
+                               "copy its actions (send_copies or step_async) first")
         m = self.n_seats
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
@@ -265,6 +269,8 @@ class HighwayVecEnv(VecEnv):
             if self._received[c] is not None:
                 raise RuntimeError(f"copy {c}'s next step was received before step_wait() "
                                    "returned its last one")
+            if c not in self._in_flight:
+                raise RuntimeError(f"copy {c} was not sent a step: send_copies() first")
             self._in_flight.remove(c)
             out = self.copies[c].recv()
             self._take(c, out)

@@ -232,6 +232,10 @@ def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse
             with pytest.raises(RuntimeError, match="while stepping"):
                 env.send_copies(groups[0], np.full(len(env.seat_rows(groups[0])), 4))
             env.receive_copies(groups[0])
+            with pytest.raises(RuntimeError, match="not sent this step"):
+                env.step_wait()  # the other group was never sent this step's actions
+            with pytest.raises(RuntimeError, match="was not sent a step"):
+                env.receive_copies(groups[1])
             with pytest.raises(RuntimeError, match="before step_wait"):
                 env.send_copies(groups[0], np.full(len(env.seat_rows(groups[0])), 4))
                 env.receive_copies(groups[0])

@@ -67,7 +67,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
     both with sb3-contrib's on a fixed batch).
     """
 
-    _numpy_nets: tuple | None = None  # views for rollout_step (refresh_numpy_nets)
+    _numpy_nets: tuple | None = None  # weights for rollout_step (refresh_numpy_nets)
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
@@ -98,8 +98,8 @@ class SeatPolicy(MaskableActorCriticPolicy):
                      uniforms: np.ndarray | None = None) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
         """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
 
-        See :mod:`.numpy_mlp` for why (66 us against 141 for ``forward``, step_costs.py). The views are
-        refreshed per rollout, and the uniforms come from torch's generator, so a seed still
+        See :mod:`.numpy_mlp` for why (63 us against 154 for ``forward``, step_costs.py). The weight
+        copies are refreshed per rollout, and the uniforms come from torch's generator, so a seed still
         fixes the run (``uniforms``, one per row in [0, 1), are drawn by the caller when it
         acts for part of a step). Networks it cannot mirror (a features extractor other
         than flatten, activations other than tanh/ReLU) go through ``forward``."""
@@ -131,7 +131,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
         return self._numpy_nets is not None
 
     def refresh_numpy_nets(self) -> None:
-        """Views of the current parameters for ``rollout_step`` (None: it uses ``forward``)."""
+        """Copies of the current parameters for ``rollout_step`` (None: it uses ``forward``)."""
         self._numpy_nets = None
         extractors = (self.features_extractor, self.pi_features_extractor, self.vf_features_extractor)
         # MlpExtractor, or the central critic's split (the actor reads the first actor_dim)
