@@ -3,8 +3,10 @@
 At the learner's batch size (tens of rows) a torch op costs ~10 us of dispatch and a NumPy op
 ~1, so acting through NumPy takes a fraction of the time of the same torch forward
 (``benchmarks/step_costs.py``). The arrays are views of the parameters (``tensor.numpy()``
-shares memory), so in-place optimiser steps and ``load_state_dict`` are seen at once; only
-CPU float32 parameters qualify. Learning (losses, gradients) stays in torch.
+shares memory), so in-place optimiser steps and ``load_state_dict`` are seen at once, or, with
+``copy=True`` (MAPPO, refreshed every rollout), C-ordered copies whose row results do not
+depend on the other rows of the call; only CPU float32 parameters qualify. Learning (losses,
+gradients) stays in torch.
 """
 
 from __future__ import annotations
