@@ -1,11 +1,16 @@
 """Env throughput against a bare libsumo loop over the same network and traffic.
 
-    python benchmarks/env_speed.py [--steps 20000] [--penetration 0.5]
+    python benchmarks/env_speed.py [--steps 20000] [--penetration 0.5] [--sumo-drives]
 
 Both loops run in this process, one after the other, so the ratio is robust to machine load.
 The bare loop does, each step, ``simulationStep`` then speed, lane position, lane index and
 road id of every vehicle (one getter call each). Last line:
 ``env_steps_per_s=<n> raw_sumo_steps_per_s=<n> ratio=<env/raw>``.
+
+The env's random actions keep its CAVs slower than SUMO drives the bare loop's, so its road
+holds more vehicles; ``--sumo-drives`` lets SUMO drive the env's CAVs too
+(``cav_control="sumo"``, actions ignored): the same traffic in both loops, the env's own
+overhead alone.
 """
 
 from __future__ import annotations
@@ -64,10 +69,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--penetration", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--sumo-drives", action="store_true",
+                        help="SUMO drives the env's CAVs too: the same traffic as the bare loop")
     args = parser.parse_args()
     cfg = HighwayConfig(penetration=args.penetration)
     raw = raw_loop(cfg, args.steps, args.seed)
-    env = env_loop(cfg, args.steps, args.seed)
+    env = env_loop(cfg.replace(cav_control="sumo") if args.sumo_drives else cfg, args.steps, args.seed)
     print(f"env_steps_per_s={env:.0f} raw_sumo_steps_per_s={raw:.0f} ratio={env / raw:.3f}")
 
 

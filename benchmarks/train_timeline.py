@@ -1,6 +1,7 @@
 """Where a training run's wall time goes, per vector step, for one algorithm.
 
-    python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [-- extra train.py args]
+    python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [--step-by-step]
+        [-- extra train.py args]
 
 Runs ``train.py`` in this process (evaluation off) with timers around the learner's pieces:
 the VecEnv's ``send_copies`` (a group of copies gets its actions; copy 0 steps here when it
@@ -11,6 +12,8 @@ the algorithm's update; and its acting (MAPPO: ``SeatPolicy.rollout_step``, once
 ``MADQN.predict``; QMIX: ``QMIXPolicy.q_step``). Lines
 ``<piece>_s=<total> <piece>_us_per_call=<mean> calls=<n>``, then the learner's CPU time
 against the wall time of ``learn`` (``learner_busy_share``: the rest it waited).
+``--step-by-step``: MAPPO's rollouts without the pipelining (``pipeline_rollouts=False``), to
+compare ``learn_wall_s``.
 """
 
 from __future__ import annotations
@@ -57,7 +60,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="mappo", choices=sorted(PIECES))
     parser.add_argument("--episodes", type=int, default=60)
+    parser.add_argument("--step-by-step", action="store_true",
+                        help="MAPPO: rollouts step by step, not pipelined")
     args, extra = parser.parse_known_args()
+    if args.step_by_step:
+        MAPPO.pipeline_rollouts = property(lambda self: False, lambda self, value: None)
     seconds, calls = Counter(), Counter()
     for name in ("send_copies", "receive_copies", "step_wait"):
         timed(HighwayVecEnv, name, name, seconds, calls)

@@ -203,11 +203,9 @@ class HighwayVecEnv(VecEnv):
 
     def step_wait(self):
         # The copies whose step is not in yet (all of them, unless the step was pipelined).
-        missing = [c for c in self._in_flight if self._received[c] is None]
-        if missing:
-            self.receive_copies(missing)
-        if any(out is None for out in self._received):
-            unsent = [c for c, out in enumerate(self._received) if out is None]
+        self._receive([c for c in self._in_flight if self._received[c] is None])
+        unsent = [c for c, out in enumerate(self._received) if out is None]
+        if unsent:
             raise RuntimeError(f"step_wait() with copies {unsent} not sent this step: send every "
                                "copy its actions (send_copies or step_async) first")
         m = self.n_seats
@@ -265,7 +263,12 @@ class HighwayVecEnv(VecEnv):
     def receive_copies(self, copies: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Wait for ``copies``' steps; returns their seats' next observations and action masks
         (rows in the order of ``copies``). ``step_wait`` still returns the whole step."""
-        for c in list(copies):
+        self._receive(copies)
+        rows = self.seat_rows(copies)
+        return self._obs[rows], self._masks[rows]
+
+    def _receive(self, copies: Sequence[int]) -> None:
+        for c in copies:
             if self._received[c] is not None:
                 raise RuntimeError(f"copy {c}'s next step was received before step_wait() "
                                    "returned its last one")
@@ -275,8 +278,6 @@ class HighwayVecEnv(VecEnv):
             out = self.copies[c].recv()
             self._take(c, out)
             self._received[c] = out
-        rows = self.seat_rows(copies)
-        return self._obs[rows], self._masks[rows]
 
     def _take(self, c: int, out: SeatStep) -> None:
         rows = slice(c * self.n_seats, (c + 1) * self.n_seats)

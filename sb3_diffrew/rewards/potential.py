@@ -43,16 +43,14 @@ def potential_gradient(
     v_y: ArrayLike = 0.0, road_length: float = 250.0, sigma: float = 60.0, zeta: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(df/dx, df/dy) of Eq. 21; ``v_y`` picks the one-sided derivative inside the band."""
-    # The same formulas as potential() and lateral_distance(), written out: this runs every
-    # env step on a handful of CAVs, where each NumPy call costs more than its arithmetic.
+    x = np.asarray(x, dtype=np.float64)
     y = np.asarray(lane, dtype=np.float64)
-    below, above = np.asarray(target_lo, dtype=np.float64) - y, y - np.asarray(target_hi, dtype=np.float64)
-    lateral = zeta * np.maximum(np.maximum(below, 0.0), above) + 1.0
-    ahead = road_length - np.asarray(x, dtype=np.float64)
-    f = np.exp(-(ahead**2) / (2.0 * sigma**2)) / lateral
-    dfdx = f * ahead / sigma**2
-    dd_dy = np.where(below > 0.0, -1.0, np.where(above > 0.0, 1.0, np.sign(v_y)))
-    dfdy = -zeta * f / lateral * dd_dy
+    lo, hi = np.asarray(target_lo, dtype=np.float64), np.asarray(target_hi, dtype=np.float64)
+    d = lateral_distance(y, lo, hi)
+    f = potential(x, y, lo, hi, road_length, sigma, zeta)
+    dfdx = f * (road_length - x) / sigma**2
+    dd_dy = np.where(y < lo, -1.0, np.where(y > hi, 1.0, np.sign(np.asarray(v_y, dtype=np.float64))))
+    dfdy = -zeta * f / (zeta * d + 1.0) * dd_dy
     return dfdx, dfdy
 
 
@@ -71,8 +69,9 @@ def position_reward_one(
     road_length: float = 250.0, sigma: float = 60.0, zeta: float = 1.0,
 ) -> float:
     """:func:`position_reward` of one CAV, in Python floats: the same operations in the same
-    order, and NumPy's ``exp``, so the same value to the last bit (tested). DR computes each
-    step's handful of CAVs this way: ~2 us a CAV against ~25 us of NumPy calls a step."""
+    order as :func:`potential` and :func:`potential_gradient`, and NumPy's ``exp``, so the same
+    value to the last bit (tested). DR computes each step's handful of CAVs this way: ~2 us a
+    CAV against ~25 us of NumPy calls a step."""
     below, above = target_lo - lane, lane - target_hi
     lateral = zeta * max(max(below, 0.0), above) + 1.0
     ahead = road_length - x
