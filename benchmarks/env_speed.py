@@ -46,19 +46,26 @@ def raw_loop(cfg: HighwayConfig, steps: int, seed: int) -> float:
     return rate
 
 
-def env_loop(cfg: HighwayConfig, steps: int, seed: int) -> float:
-    env = highway_v0.parallel_env(config=cfg)
-    rng = random.Random(seed)
-    _, infos = env.reset(seed=seed)
-    start = time.perf_counter()
+def random_action(mask: np.ndarray, rng: random.Random) -> int:
+    """A uniformly drawn legal action of an agent's ``action_mask``."""
+    valid = np.flatnonzero(mask)
+    return int(valid[int(rng.random() * len(valid))])
+
+
+def step_randomly(env, cfg: HighwayConfig, infos: dict, rng: random.Random, steps: int) -> None:
+    """``steps`` PettingZoo steps of random legal actions, resetting at each episode's end."""
     for _ in range(steps):
         if not env.agents and env.episode_step >= cfg.episode_steps:
             _, infos = env.reset()
-        actions = {}
-        for agent in env.agents:
-            valid = np.flatnonzero(infos[agent]["action_mask"])
-            actions[agent] = int(valid[int(rng.random() * len(valid))])
+        actions = {agent: random_action(infos[agent]["action_mask"], rng) for agent in env.agents}
         _, _, _, _, infos = env.step(actions)
+
+
+def env_loop(cfg: HighwayConfig, steps: int, seed: int) -> float:
+    env = highway_v0.parallel_env(config=cfg)
+    _, infos = env.reset(seed=seed)
+    start = time.perf_counter()
+    step_randomly(env, cfg, infos, random.Random(seed), steps)
     rate = steps / (time.perf_counter() - start)
     env.close()
     return rate

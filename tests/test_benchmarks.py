@@ -1,0 +1,23 @@
+"""The benchmarks' own measuring devices, where a wrong one would mislead silently."""
+
+from __future__ import annotations
+
+from benchmarks.env_floor import recorded_env_loop, replay_loop
+from envs.highway.config import HighwayConfig
+
+
+def test_env_floor_replays_the_env_loops_own_simulation():
+    """env_floor.py's floor is only the env loop's cost without the env's Python if its
+    replay is the same simulation: the same vehicles at the same places, step for step."""
+    cfg = HighwayConfig()
+    rec = recorded_env_loop(cfg, 400, seed=3)
+    assert sum(len(a) for a in rec.agents) > 400  # CAVs were driven, not an empty road
+    _, diverged, last_read = replay_loop(cfg, 3, rec)
+    assert diverged == 0
+    assert last_read == rec.last_read and last_read
+
+    # The check can fail: a replay without the env's speed commands ends elsewhere.
+    no_speed = rec._replace(per_step=[[c for c in calls if c[0].__name__ != "setSpeed"]
+                                      for calls in rec.per_step])
+    _, diverged, drifted = replay_loop(cfg, 3, no_speed)
+    assert diverged > 0 and drifted != rec.last_read
