@@ -1,7 +1,7 @@
 """Where a training run's wall time goes, per vector step, for one algorithm.
 
     python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [--step-by-step]
-        [-- extra train.py args]
+        [--copy-extra-us X] [-- extra train.py args]
 
 Runs ``train.py`` in this process (evaluation off) with timers around the learner's pieces:
 the VecEnv's ``send_copies`` (a group of copies gets its actions; copy 0 steps here when it
@@ -13,7 +13,9 @@ the algorithm's update; and its acting (MAPPO: ``SeatPolicy.rollout_step``, once
 ``<piece>_s=<total> <piece>_us_per_call=<mean> calls=<n>``, then the learner's CPU time
 against the wall time of ``learn`` (``learner_busy_share``: the rest it waited).
 ``--step-by-step``: MAPPO's rollouts without the pipelining (``pipeline_rollouts=False``), to
-compare ``learn_wall_s``.
+compare ``learn_wall_s``. ``--copy-extra-us X``: every env copy's step (``step_slots``, in the
+learner and in the workers) busy-waits X us more, to measure how much training would gain from
+a faster env step (run with 0 and X in one command: the slope of ``learn_wall_s``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
 from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
 from sb3_diffrew.qmix import QMIX  # noqa: E402
@@ -56,13 +59,32 @@ def timed(owner, name: str, label: str, seconds: Counter, calls: Counter) -> Non
     setattr(owner, name, wrapper)
 
 
+def slow_down(owner, name: str, seconds: float) -> None:
+    """``owner.name`` busy-waits ``seconds`` after each call (CPU work, as a costlier step
+    would be); the workers inherit it (they are forked)."""
+    inner = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        out = inner(*args, **kwargs)
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            pass
+        return out
+
+    setattr(owner, name, wrapper)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="mappo", choices=sorted(PIECES))
     parser.add_argument("--episodes", type=int, default=60)
     parser.add_argument("--step-by-step", action="store_true",
                         help="MAPPO: rollouts step by step, not pipelined")
+    parser.add_argument("--copy-extra-us", type=float, default=0.0,
+                        help="busy-wait this long more in every env copy's step")
     args, extra = parser.parse_known_args()
+    if args.copy_extra_us:
+        slow_down(HighwayEnv, "step_slots", args.copy_extra_us * 1e-6)
     if args.step_by_step:
         MAPPO.pipeline_rollouts = property(lambda self: False, lambda self, value: None)
     seconds, calls = Counter(), Counter()
