@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,11 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--num-threads", type=int, default=1,
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
                         "more fight the env workers)")
+    p.add_argument("--update-threads", type=int, default=None,
+                   help="QMIX: torch threads during its updates, which the env copies wait out "
+                        "(default: 2 on a machine with 2 or more cores, measured 1.3x faster "
+                        "updates; MAPPO's and MADQN's updates stay on --num-threads: a second "
+                        "thread did not help them)")
     p.add_argument("--n-seats", type=int, default=None,
                    help="learner seats per env copy (rows the learner computes on; see README; "
                         "default: 8 up to 50 %% penetration, 20 above; authors profile: 25)")
@@ -137,8 +143,8 @@ def build_config(args: argparse.Namespace) -> RunConfig:
                      reward_config=reward_config, hyperparams=hyperparams)
 
 
-RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "device", "save_replay",
-                "env_in_workers"}
+RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "update_threads", "device",
+                "save_replay", "env_in_workers"}
 
 
 def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
@@ -186,6 +192,18 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return cfg, run_dir
 
 
+def resolve_update_threads(given: int | None, algo: str) -> int | None:
+    """Torch threads for the algorithm's updates (None: --num-threads); ValueError if bad."""
+    if given is None:
+        return min(2, os.cpu_count() or 1) if algo == "qmix" else None
+    if algo != "qmix":
+        raise ValueError(f"--update-threads applies to QMIX's updates only (this run is {algo}: "
+                         "its updates run on --num-threads)")
+    if given < 1:
+        raise ValueError(f"--update-threads={given} must be >= 1")
+    return given
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args, parser = parse_args(argv)
@@ -196,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.num_threads)
     try:
         cfg, run_dir = resolve_run(args, parser, argv)
+        update_threads = resolve_update_threads(args.update_threads, cfg.algo)
         from sb3_diffrew.training import resolve_device
 
         resolve_device(cfg.device)
@@ -216,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
         resume = args.resume if args.resume.is_file() else True
     try:
         final = train(cfg, run_dir, resume=resume, show_progress=not args.no_progress,
-                      save_replay=args.save_replay, env_in_learner=not args.env_in_workers)
+                      save_replay=args.save_replay, env_in_learner=not args.env_in_workers,
+                      update_threads=update_threads)
     except KeyboardInterrupt:
         return 130
     except (UnsafeOrUnreadableModel, FileNotFoundError) as err:

@@ -43,14 +43,16 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
 
 
 def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progress: bool = True,
-          save_replay: bool = False, env_in_learner: bool = True) -> Path:
+          save_replay: bool = False, env_in_learner: bool = True,
+          update_threads: int | None = None) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path.
 
     ``resume``: True continues from the newest readable checkpoint (an unreadable one is
     skipped with a warning), a path continues from that checkpoint. Whatever fails after the
     env's workers started, they are closed; a failure inside ``learn()`` first writes a
     checkpoint. ``env_in_learner``: env copy 0 steps in this process while the workers step
-    the others (faster on few cores, README's Benchmarks); False: every copy in a worker."""
+    the others (faster on few cores, README's Benchmarks); False: every copy in a worker.
+    ``update_threads``: QMIX's torch threads during its updates (None: the process's)."""
     run_dir = Path(run_dir)
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
@@ -78,6 +80,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             save_config(run_dir, cfg)
             model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
                                 cfg.seed, device)
+        if update_threads is not None:
+            model.update_threads = update_threads  # a resource of this command, not of the run
         tb_dir = run_dir / "tb"
         tb_dir.mkdir(parents=True, exist_ok=True)
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode)]))

@@ -154,11 +154,13 @@ def test_td_lambda_one_gives_the_bootstrapped_monte_carlo_return():
     assert one_step.tolist() == [[6.0, 12.0, 8.0]]
 
 
-def test_same_seed_gives_the_same_learning_curve_on_cpu():
+@pytest.mark.parametrize("update_threads", [None, 2])
+def test_same_seed_gives_the_same_learning_curve_on_cpu(update_threads):
     def losses(seed):
         venv = make_vec(copies=2)
         model = QMIX("QMIXPolicy", venv, seed=seed, batch_size=8, learning_starts_episodes=8,
-                     buffer_size=50, hidden_dim=16, mixer_embed_dim=8, hypernet_dim=16)
+                     buffer_size=50, hidden_dim=16, mixer_embed_dim=8, hypernet_dim=16,
+                     update_threads=update_threads)
         model.learn(total_timesteps=2 * 2 * 60)
         return [p.detach().clone() for p in model.policy.learned_parameters()]
 
@@ -250,3 +252,29 @@ def test_numpy_decision_step_gives_the_agent_networks_q_values_and_memory(option
         actions = q.argmax(-1)
         state = policy.next_state(actions, hidden, active)
         last_action, last_active = state[1], state[2]
+
+
+def test_updates_run_on_update_threads_and_set_the_count_back():
+    """QMIX's updates may use a core the waiting env copies leave free; its rollouts keep the
+    process's thread count (more threads there fight the env workers)."""
+    assert th.get_num_threads() == 1  # tests/conftest.py
+    venv = make_vec(copies=2)
+    model = QMIX("QMIXPolicy", venv, seed=0, batch_size=4, learning_starts_episodes=4,
+                 buffer_size=20, hidden_dim=8, mixer_embed_dim=4, hypernet_dim=8, update_threads=2)
+    during_updates, during_steps = set(), set()
+    step_optimizer, q_step = model.policy.optimizer.step, model.policy.q_step
+
+    def record_update(*args, **kwargs):
+        during_updates.add(th.get_num_threads())
+        return step_optimizer(*args, **kwargs)
+
+    def record_step(*args, **kwargs):
+        during_steps.add(th.get_num_threads())
+        return q_step(*args, **kwargs)
+
+    model.policy.optimizer.step, model.policy.q_step = record_update, record_step
+    model.learn(total_timesteps=2 * 2 * 20)
+    assert model._n_updates > 0 and during_updates == {2} and during_steps == {1}
+    assert th.get_num_threads() == 1
+    with pytest.raises(ValueError, match="update_threads"):
+        QMIX("QMIXPolicy", venv, update_threads=0)

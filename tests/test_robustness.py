@@ -122,6 +122,7 @@ def test_reward_config_refuses_nan_and_wrong_types():
     ["--set", "reward.dr_sigma=[1"], ["--set", "gamma=2"], ["--set", "n_steps_episodes=0"],
     ["--set", "batch_size=0"], ["--eval-episodes", "0"], ["--checkpoint-every", "-1"],
     ["--num-threads", "0"], ["--n-seats", "0"], ["--run-name", "../../escape"],
+    ["--algo", "qmix", "--update-threads", "0"], ["--update-threads", "2"],
     ["--run-name", "/tmp/absolute"],
 ])
 def test_bad_command_line_exits_2_and_writes_nothing(tmp_path, argv):

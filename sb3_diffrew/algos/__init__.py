@@ -58,7 +58,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 
 # QMIX's keywords that are not hyperparameters of a run.
 _NOT_HYPERPARAMS = {"self", "policy", "env", "dims", "policy_kwargs", "tensorboard_log", "verbose",
-                    "seed", "device", "_init_setup_model"}
+                    "seed", "device", "update_threads", "_init_setup_model"}
 
 
 def default_hyperparams(algo: str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 
 from ..algos.masks import random_legal_actions
+from ..algos.threads import torch_threads
 from .buffer import EpisodeBuffer, EpisodeRecorder
 from .policies import QMIXPolicy, QMIXState
 
@@ -55,6 +56,10 @@ class QMIX(BaseAlgorithm):
         a bug: the mixer then ignores the state); off in every profile
     :param mix_padded_slots: let empty seats' Q-values into the mixer, as the authors' code
         did (looks like a bug); off in every profile
+    :param update_threads: torch intra-op threads during an update, set back after it (the
+        env copies wait out QMIX's updates, so a second core is free: 2 threads took an update
+        from 205 to 158 ms on 2 cores, README's Benchmarks); None: the process's setting. A
+        resource, not a hyperparameter: ``train.py --update-threads`` sets it per command
     :param dims: the env's sizes (``n_seats``, ``obs_dim``, ``n_actions``, ``state_dim``,
         ``episode_steps``) to build the model without an env, e.g. to test the loss
     :param policy_kwargs: further keyword arguments of the policy
@@ -76,7 +81,8 @@ class QMIX(BaseAlgorithm):
                  optimizer: str = "rmsprop", rmsprop_alpha: float = 0.99, rmsprop_eps: float = 1e-5,
                  td_lambda: float = 0.0, double_q: bool = True, slot_id: bool = False,
                  updates_per_episode: int = 1, local_q_l1: float = 0.0, zero_state: bool = False,
-                 mix_padded_slots: bool = False, dims: dict[str, int] | None = None,
+                 mix_padded_slots: bool = False, update_threads: int | None = None,
+                 dims: dict[str, int] | None = None,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None,
                  verbose: int = 0, seed: int | None = None, device: th.device | str = "auto",
                  _init_setup_model: bool = True) -> None:
@@ -98,6 +104,10 @@ class QMIX(BaseAlgorithm):
         self.td_lambda, self.double_q, self.slot_id = td_lambda, double_q, slot_id
         self.updates_per_episode, self.local_q_l1 = updates_per_episode, local_q_l1
         self.zero_state, self.mix_padded_slots = zero_state, mix_padded_slots
+        if update_threads is not None and (isinstance(update_threads, bool)
+                                           or not isinstance(update_threads, int) or update_threads < 1):
+            raise ValueError(f"update_threads={update_threads!r} must be an integer >= 1 or None")
+        self.update_threads = update_threads
         self.dims = dict(dims) if dims is not None else self._dims_of(env)
         if env is None:
             self.observation_space = spaces.Box(-np.inf, np.inf, (self.dims["obs_dim"],), np.float32)
@@ -248,7 +258,12 @@ class QMIX(BaseAlgorithm):
         return out
 
     def train(self) -> float:
-        """One update on a batch of episodes from the replay buffer."""
+        """One update on a batch of episodes from the replay buffer (on ``update_threads``
+        torch threads)."""
+        with torch_threads(self.update_threads):
+            return self._update()
+
+    def _update(self) -> float:
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         sample = self.replay_buffer.sample(self.batch_size)
