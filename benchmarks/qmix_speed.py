@@ -1,6 +1,6 @@
 """QMIX training throughput on the highway env at the default scenario and Table 2 settings.
 
-    python benchmarks/qmix_speed.py [--episodes 80] [--n-envs 4]
+    python benchmarks/qmix_speed.py [--episodes 80] [--n-envs 4] [--update-threads 2]
 
 Collects --episodes episodes with learning on (updates start once ``batch_size`` episodes are
 stored, so the first 32 episodes are collection only) and reports env steps/s (steps of one
@@ -12,6 +12,7 @@ env copy), learner updates/s (over the time spent in updates) and the projected 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import torch
@@ -36,12 +37,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=80)
     parser.add_argument("--n-envs", type=int, default=4)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--update-threads", type=int, default=min(2, os.cpu_count() or 1),
+                        help="torch threads during updates (train.py's default)")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as train.py's default
     cfg = HighwayConfig()
     # copy 0 in this process, as train.py runs it
     venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True, in_process=True)
-    model = TimedQMIX("QMIXPolicy", venv, seed=0, device=args.device)
+    model = TimedQMIX("QMIXPolicy", venv, seed=0, device=args.device, update_threads=args.update_threads)
     start = time.perf_counter()
     model.learn(total_timesteps=args.episodes * cfg.episode_steps * venv.n_seats)
     wall = time.perf_counter() - start

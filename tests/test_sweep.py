@@ -168,3 +168,21 @@ def test_report_of_plain_run_folders_and_of_two_profiles_keeps_them_apart(tiny_s
     paper = pd.read_csv(tmp_path / "report" / "paper" / "tables.csv")
     authors = pd.read_csv(tmp_path / "report" / "authors" / "tables.csv")
     assert len(paper) == 3 * 4 and len(authors) == 1 * 4  # never merged into one cell
+
+
+def test_qmix_runs_never_update_on_more_threads_than_their_reserved_cpus(tmp_path):
+    """QMIX's updates may use the CPUs a run reserved (its env copies wait them out), never more."""
+    from sb3_diffrew.sweep.cells import Cell, SweepSpec, train_command
+
+    spec = SweepSpec(name="t", algos=["qmix", "mappo"], rewards=["dr"], penetrations=[0.5], seeds=[0])
+    qmix, mappo = Cell("qmix", "dr", 0.5, 0), Cell("mappo", "dr", 0.5, 0)
+
+    def threads(cell, cpus):
+        cmd = train_command(spec, cell, tmp_path / cell.name, cpus)
+        return cmd[cmd.index("--update-threads") + 1] if "--update-threads" in cmd else None
+
+    assert [threads(qmix, c) for c in (0.5, 1, 2, 5)] == ["1", "1", "2", "2"]
+    assert threads(mappo, 5) is None  # MAPPO's updates stay on --num-threads
+    (tmp_path / "qmix_dr_p0.5_s0").mkdir()
+    (tmp_path / "qmix_dr_p0.5_s0" / "config.yaml").write_text("{}")
+    assert threads(qmix, 1) == "1"  # a resumed run too (train.py allows it with --resume)

@@ -141,8 +141,16 @@ def prepare_run_folder(folder: Path, run: Path) -> None:
     print(f"{run} had no checkpoint to resume from: moved to {target}", file=sys.stderr)
 
 
-def train_command(spec: SweepSpec, cell: Cell, run: Path) -> list[str]:
+def update_threads(cpus_per_run: float) -> int:
+    """QMIX's torch threads during its updates in a run that reserves ``cpus_per_run`` CPUs:
+    its env copies wait out the updates, so they may use the reservation, up to train.py's 2."""
+    return max(1, min(2, int(cpus_per_run)))
+
+
+def train_command(spec: SweepSpec, cell: Cell, run: Path, cpus_per_run: float = 1.0) -> list[str]:
     base = [sys.executable, str(REPO_ROOT / "train.py"), "--no-progress"]
+    if cell.algo == "qmix":  # never more threads than the run reserved CPUs
+        base += ["--update-threads", str(update_threads(cpus_per_run))]
     if (run / "config.yaml").exists():
         return [*base, "--resume", str(run), "--episodes", str(spec.episodes)]
     sets = [arg for item in spec.sets for arg in ("--set", item)]

@@ -41,6 +41,7 @@ def cell_trainable():
             self.folder = Path(config["folder"])
             self.spec = SweepSpec(**config["spec"])
             self.cell = Cell(**config["cell"])
+            self.cpus_per_run = float(config["cpus_per_run"])
             if not (self.folder / SPEC_FILE).exists():
                 raise RuntimeError(f"{self.folder} is not visible on node {socket.gethostname()}: on a "
                                    "cluster the sweep folder must be on a filesystem every node mounts "
@@ -64,7 +65,7 @@ def cell_trainable():
             if self.child is None:
                 if self.phase == "train":
                     prepare_run_folder(self.folder, self.run)
-                    self._start(train_command(self.spec, self.cell, self.run))
+                    self._start(train_command(self.spec, self.cell, self.run, self.cpus_per_run))
                 else:
                     self._start(evaluate_command(self.spec, self.run))
             code = self.child.wait(POLL_S)
@@ -163,6 +164,7 @@ def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: fl
         tuner = tune.Tuner(
             trainable,
             param_space={"folder": str(folder), "spec": dataclasses.asdict(spec),
+                         "cpus_per_run": cpus_per_run,
                          "cell": tune.grid_search([dataclasses.asdict(c) for c in cells
                                                    if status[c.name][0] != "done"])},
             tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent,
