@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ from sb3_diffrew.run import (
 )
 from sb3_diffrew.seats import check_n_seats, default_n_seats
 
+DEFAULT_QMIX_UPDATE_THREADS = 2  # not the machine's core count: it changes float rounding
 DEFAULT_EPISODES = 2000  # MAPPO + DR at 50 %: greedy success > 90 % (README), ~4 min on 2 cores
 
 
@@ -67,9 +67,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                         "more fight the env workers)")
     p.add_argument("--update-threads", type=int, default=None,
                    help="QMIX: torch threads during its updates, which the env copies wait out "
-                        "(default: 2 on a machine with 2 or more cores, measured 1.3x faster "
-                        "updates; MAPPO's and MADQN's updates stay on --num-threads: a second "
-                        "thread did not help them)")
+                        "(default 2, measured 1.3x faster updates on 2 cores, on any machine: the "
+                        "count changes float rounding, so the same command gives the same run; "
+                        "MAPPO's and MADQN's updates stay on --num-threads: a second thread did "
+                        "not help them)")
     p.add_argument("--n-seats", type=int, default=None,
                    help="learner seats per env copy (rows the learner computes on; see README; "
                         "default: 8 up to 50 %% penetration, 20 above; authors profile: 25)")
@@ -195,7 +196,7 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
 def resolve_update_threads(given: int | None, algo: str) -> int | None:
     """Torch threads for the algorithm's updates (None: --num-threads); ValueError if bad."""
     if given is None:
-        return min(2, os.cpu_count() or 1) if algo == "qmix" else None
+        return DEFAULT_QMIX_UPDATE_THREADS if algo == "qmix" else None
     if algo != "qmix":
         raise ValueError(f"--update-threads applies to QMIX's updates only (this run is {algo}: "
                          "its updates run on --num-threads)")

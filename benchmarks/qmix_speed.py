@@ -12,7 +12,6 @@ env copy), learner updates/s (over the time spent in updates) and the projected 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import torch
@@ -37,7 +36,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=80)
     parser.add_argument("--n-envs", type=int, default=4)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--update-threads", type=int, default=min(2, os.cpu_count() or 1),
+    parser.add_argument("--update-threads", type=int, default=2,
                         help="torch threads during updates (train.py's default)")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as train.py's default

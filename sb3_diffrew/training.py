@@ -81,7 +81,9 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
                                 cfg.seed, device)
         if update_threads is not None:
-            model.update_threads = update_threads  # a resource of this command, not of the run
+            if cfg.algo != "qmix":
+                raise ValueError(f"update_threads applies to QMIX's updates only, not {cfg.algo}'s")
+            model.update_threads = update_threads  # a setting of the command (command.txt)
         tb_dir = run_dir / "tb"
         tb_dir.mkdir(parents=True, exist_ok=True)
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode)]))

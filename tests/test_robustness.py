@@ -309,3 +309,12 @@ def test_flags_that_cannot_change_a_resumed_run_exit_2(tmp_path, capsys):
                                   "--no-progress"]) == 0
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["episodes"] == 3 and saved["device"] == "auto"  # honoured, not ignored
+
+
+def test_qmix_update_threads_default_does_not_depend_on_the_machine(monkeypatch):
+    """The thread count changes float rounding: a default taken from the core count would give
+    the same command another run on another machine."""
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert train.resolve_update_threads(None, "qmix") == 2
+    assert train.resolve_update_threads(None, "mappo") is None
+    assert train.resolve_update_threads(1, "qmix") == 1
