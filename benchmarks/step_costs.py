@@ -24,19 +24,24 @@ from __future__ import annotations
 
 import argparse
 import pickle
+import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
-from envs.highway.config import HighwayConfig
-from envs.highway.highway import HighwayEnv
-from sb3_diffrew.algos.mappo import SeatPolicy
-from sb3_diffrew.rewards.wrappers import DifferentiatedReward
-from sb3_diffrew.seats import SeatedHighway
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.env_speed import random_action  # noqa: E402
+from envs.highway.config import HighwayConfig  # noqa: E402
+from envs.highway.highway import HighwayEnv  # noqa: E402
+from sb3_diffrew.algos.mappo import SeatPolicy  # noqa: E402
+from sb3_diffrew.rewards.wrappers import DifferentiatedReward  # noqa: E402
+from sb3_diffrew.seats import SeatedHighway  # noqa: E402
 
 
 def timed(owner, name: str, label: str, acc: Counter) -> None:
@@ -123,10 +128,7 @@ def pettingzoo_step_costs(steps: int, penetration: float) -> None:
         if not env.agents and env.episode_step >= cfg.episode_steps:
             _, infos = env.reset()
         start = time.perf_counter()
-        actions = {}
-        for agent in env.agents:
-            valid = np.flatnonzero(infos[agent]["action_mask"])
-            actions[agent] = int(valid[int(rng.random() * len(valid))])
+        actions = {agent: random_action(infos[agent]["action_mask"], rng) for agent in env.agents}
         acc["random_actions_us"] += time.perf_counter() - start
         _, _, _, _, infos = env.step(actions)
     env.close()

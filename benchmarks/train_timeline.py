@@ -1,7 +1,7 @@
 """Where a training run's wall time goes, per vector step, for one algorithm.
 
     python benchmarks/train_timeline.py [--algo mappo] [--episodes 60] [--step-by-step]
-        [--copy-extra-us X] [-- extra train.py args]
+        [--copy-extra-us X] [--update-threads N] [-- extra train.py args]
 
 Runs ``train.py`` in this process (evaluation off) with timers around the learner's pieces:
 the VecEnv's ``send_copies`` (a group of copies gets its actions; copy 0 steps here when it
@@ -16,6 +16,9 @@ against the wall time of ``learn`` (``learner_busy_share``: the rest it waited).
 compare ``learn_wall_s``. ``--copy-extra-us X``: every env copy's step (``step_slots``, in the
 learner and in the workers) busy-waits X us more, to measure how much training would gain from
 a faster env step (run with 0 and X in one command: the slope of ``learn_wall_s``).
+``--update-threads N``: the algorithm's updates (``train``) on N torch threads, the rest on one,
+for any of the three (train.py offers it for QMIX only, where it pays: compare ``update_s``
+and ``learn_wall_s`` at 1 and 2).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
 from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
+from sb3_diffrew.algos.threads import torch_threads  # noqa: E402
 from sb3_diffrew.qmix import QMIX  # noqa: E402
 from sb3_diffrew.qmix.policies import QMIXPolicy  # noqa: E402
 from sb3_diffrew.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
@@ -74,6 +78,17 @@ def slow_down(owner, name: str, seconds: float) -> None:
     setattr(owner, name, wrapper)
 
 
+def on_threads(owner, name: str, threads: int) -> None:
+    """``owner.name`` runs on ``threads`` torch threads, the rest of the run on train.py's one."""
+    inner = getattr(owner, name)
+
+    def wrapper(*args, **kwargs):
+        with torch_threads(threads):
+            return inner(*args, **kwargs)
+
+    setattr(owner, name, wrapper)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algo", default="mappo", choices=sorted(PIECES))
@@ -82,6 +97,8 @@ def main() -> None:
                         help="MAPPO: rollouts step by step, not pipelined")
     parser.add_argument("--copy-extra-us", type=float, default=0.0,
                         help="busy-wait this long more in every env copy's step")
+    parser.add_argument("--update-threads", type=int, default=1,
+                        help="torch threads during the algorithm's updates")
     args, extra = parser.parse_known_args()
     if args.copy_extra_us:
         slow_down(HighwayEnv, "step_slots", args.copy_extra_us * 1e-6)
@@ -95,6 +112,10 @@ def main() -> None:
         timed(owner, name, label, seconds, calls)
     learn_cpu = {}
     algo_class = {"mappo": MAPPO, "madqn": MADQN, "qmix": QMIX}[args.algo]
+    if args.algo == "qmix":  # train.py's own flag
+        extra = [*extra, "--update-threads", str(args.update_threads)]
+    else:
+        on_threads(algo_class, "train", args.update_threads)
     inner_learn = algo_class.learn
 
     def learn(self, *a, **kw):

@@ -53,6 +53,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     checkpoint. ``env_in_learner``: env copy 0 steps in this process while the workers step
     the others (faster on few cores, README's Benchmarks); False: every copy in a worker.
     ``update_threads``: QMIX's torch threads during its updates (None: the process's)."""
+    if update_threads is not None and cfg.algo != "qmix":
+        raise ValueError(f"update_threads applies to QMIX's updates only, not {cfg.algo}'s")
     run_dir = Path(run_dir)
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
@@ -81,8 +83,6 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
                                 cfg.seed, device)
         if update_threads is not None:
-            if cfg.algo != "qmix":
-                raise ValueError(f"update_threads applies to QMIX's updates only, not {cfg.algo}'s")
             model.update_threads = update_threads  # a setting of the command (command.txt)
         tb_dir = run_dir / "tb"
         tb_dir.mkdir(parents=True, exist_ok=True)

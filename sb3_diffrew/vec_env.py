@@ -186,9 +186,8 @@ class HighwayVecEnv(VecEnv):
     # --- SB3 VecEnv API -----------------------------------------------------------------
     def reset(self) -> np.ndarray:
         seed, self._pending_seed = self._pending_seed, None
-        for c in self._in_flight:  # a step still in flight (an interrupted rollout): dropped
-            if self._received[c] is None:
-                self.copies[c].recv()
+        for c in self._in_flight:  # a step still in flight (an interrupted rollout): dropped,
+            self.copies[c].recv()  # received or not the one before (that one is dropped too)
         self._in_flight, self._received = [], [None] * self.n_copies
         for c in self._send_order:
             self.copies[c].send(("reset", (None if seed is None else seed + c,)))
@@ -202,7 +201,8 @@ class HighwayVecEnv(VecEnv):
         self.send_copies(self._send_order, actions[self._send_order])
 
     def step_wait(self):
-        # The copies whose step is not in yet (all of them, unless the step was pipelined).
+        # The copies whose step is not in yet (all of them, unless the step was pipelined; a
+        # pipelined copy already received may be in flight again with the next step).
         self._receive([c for c in self._in_flight if self._received[c] is None])
         unsent = [c for c, out in enumerate(self._received) if out is None]
         if unsent:

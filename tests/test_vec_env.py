@@ -245,3 +245,29 @@ def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse
 
     grouped, whole = rollout(True), rollout(False)
     assert all(np.array_equal(a, b) for a, b in zip(grouped, whole, strict=True))
+
+
+@pytest.mark.parametrize("in_process", [True, False])
+def test_reset_drains_a_group_sent_again_before_step_wait(in_process):
+    """A rollout interrupted after a group was received and sent its next step: reset()
+    drops that step too, so no stale reply is left in a pipe and the copies run on as a
+    fresh VecEnv with the same seed does."""
+    def run(interrupted: bool):
+        env = make_vec_env(CFG, "dr", n_envs=3, in_process=in_process)
+        try:
+            env.reset()
+            if interrupted:
+                groups, keep = env.copy_groups(), np.full(env.num_envs, 4)
+                for copies in groups:
+                    env.send_copies(copies, keep[env.seat_rows(copies)])
+                env.receive_copies(groups[0])
+                env.send_copies(groups[0], keep[env.seat_rows(groups[0])])  # in flight again
+            env.seed(7)
+            out = [env.reset()]
+            for _ in range(10):
+                out += list(env.step(np.full(env.num_envs, 4))[:3])
+            return out
+        finally:
+            env.close()
+
+    assert all(np.array_equal(a, b) for a, b in zip(run(True), run(False), strict=True))
