@@ -12,6 +12,10 @@ after each training run (their mean: one loop on a shared machine swings by 20 %
 printed). Last line per algorithm:
 ``algo=<a> train_env_steps_per_s=<n> env_only_steps_per_s=<n> ratio=<n>``.
 
+``--vec-env supersuit`` also times each algorithm through SuperSuit's vector env (``train.py
+--vec-env supersuit``, IPPO and MADQN) right after ours and prints
+``algo=<a> supersuit_env_steps_per_s=<n> seats_over_supersuit=<n>``.
+
 ``--baseline-ref REF`` also times that commit's ``train.py`` (a temporary git worktree,
 the same Python environment; a commit from before the seats needs ``pip install
 supersuit==3.11.0``) and prints the speedup; code from before ``time_s`` was logged is
@@ -65,6 +69,8 @@ def main() -> None:
     parser.add_argument("--baseline-ref", default=None, metavar="GIT_REF",
                         help="also time train.py of this commit (a temporary git worktree, same "
                              "Python environment) in the same command, and print the speedup")
+    parser.add_argument("--vec-env", choices=("seats", "supersuit"), default="seats",
+                        help="supersuit: also time train.py --vec-env supersuit beside ours")
     parser.add_argument("--baseline-algo", default=None, metavar="NAME",
                         help="the algorithm's name in the baseline commit, if it differs (before "
                              "0.2.0, 'mappo' was today's 'ippo')")
@@ -93,6 +99,11 @@ def main() -> None:
                           f"speedup={train / base:.2f}")
                 print(f"algo={algo} train_env_steps_per_s={train:.0f} "
                       f"env_only_steps_per_s={env_only:.0f} ratio={train / env_only:.3f}", flush=True)
+                if args.vec_env == "supersuit":
+                    theirs, _ = train_rate(algo, args.episodes, [*extra, "--vec-env", "supersuit"],
+                                           Path(tmp) / "supersuit_runs")
+                    print(f"algo={algo} supersuit_env_steps_per_s={theirs:.0f} "
+                          f"seats_over_supersuit={train / theirs:.2f}", flush=True)
         finally:
             if base_root is not None:
                 subprocess.run(["git", "worktree", "remove", "--force", str(base_root)], cwd=ROOT,

@@ -93,6 +93,19 @@ Stepping by slot (beyond PettingZoo)
     ``step_record``. The vector layer (``sb3_diffrew.seats``) steps the env this way;
     ``step`` is built on it, and a test checks that both give the same run.
 
+Every slot an agent, every step (SuperSuit)
+    ``fixed_agents(env)`` presents all ``n_slots`` agents at every step (an empty slot: zero
+    observation, reward 0, only keep-hold legal) and ends the episode only at the truncation,
+    for every slot at once: what SuperSuit's ``pettingzoo_env_to_vec_env_v1`` needs::
+
+        import supersuit as ss
+        from sb3_diffrew.rewards import make_reward_env
+        env = highway_v0.fixed_agents(make_reward_env(highway_v0.parallel_env(), "dr"))
+        venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=2,
+                                     base_class="stable_baselines3")
+
+    See :mod:`envs.highway.fixed_agents` and ``docs/supersuit.md``.
+
 Arguments
     Every field of :class:`envs.highway.config.HighwayConfig` is a keyword with the paper's
     default; bad values raise ``ValueError`` naming the parameter and the allowed range.
@@ -109,7 +122,8 @@ Backends and SUMO-driven CAVs
     A SUMO that fails or stops answering (TraCI, 60 s) is replaced (``stats["sumo_restarts"]``).
 
 Version history
-    v0: first release (SUMO 1.28). Masks became int8; ``backend="auto"``; ``cav_control``.
+    v0: first release (SUMO 1.28). Masks became int8; ``backend="auto"``; ``cav_control``;
+    ``fixed_agents``.
 """
 
 from __future__ import annotations
@@ -119,10 +133,11 @@ from typing import Any
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from .highway.config import HighwayConfig
+from .highway.fixed_agents import FixedAgents, fixed_agents
 from .highway.highway import HighwayEnv
 from .highway.profiles import profile_env
 
-__all__ = ["HighwayConfig", "HighwayEnv", "env", "parallel_env", "raw_env"]
+__all__ = ["FixedAgents", "HighwayConfig", "HighwayEnv", "env", "fixed_agents", "parallel_env", "raw_env"]
 
 
 def parallel_env(profile: str = "paper", config: HighwayConfig | None = None, **kwargs: Any) -> HighwayEnv:

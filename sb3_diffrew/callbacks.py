@@ -283,3 +283,36 @@ def _saved_score(best: Path) -> tuple[float, float]:
         return (float(score["success_rate"]), float(score["team_return"]))
     except (ValueError, TypeError, KeyError):  # an unreadable score: any evaluation beats it
         return (-math.inf, -math.inf)
+
+
+class VideoRecorder(BaseCallback):
+    """Every ``every`` episodes, one greedy episode on ``venv`` (the evaluation's env, drawn as
+    ``rgb_array``) from SUMO seed ``seed``, written to ``videos/ep_<episodes>.mp4`` in the run
+    folder and to TensorBoard (``eval/drive``, an animated image)."""
+
+    def __init__(self, run_dir: Path, venv, every: int, logger_cb: EpisodeLogger, seed: int,
+                 episode_steps: int, fps: float) -> None:
+        super().__init__()
+        self.run_dir, self.venv, self.every, self.seed = Path(run_dir), venv, every, seed
+        self.episode_log, self.episode_steps, self.fps = logger_cb, episode_steps, fps
+        self._last = logger_cb.episodes
+
+    def _on_step(self) -> bool:
+        if self.every > 0 and self.episode_log.episodes - self._last >= self.every:
+            self.record()
+        return True
+
+    def record(self) -> Path:
+        from .evaluation import run_episodes
+        from .video import tensorboard_video, write_frames
+
+        self._last = ep = self.episode_log.episodes
+        frames: list = []
+        self.venv.seed(self.seed)
+        run_episodes(self.model, self.venv, 1, frames=frames, max_frames=self.episode_steps)
+        folder = self.run_dir / "videos"
+        folder.mkdir(exist_ok=True)
+        path = write_frames(folder / f"ep_{ep:07d}.mp4", frames, self.fps)
+        tensorboard_video(self.episode_log.writer, "eval/drive", frames, self.fps, ep)
+        return path
+

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -31,6 +32,7 @@ from .run import (
     validate_loaded,
 )
 from .vec_env import make_vec_env
+from .video import write_frames
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -148,7 +150,7 @@ def table_row(label: dict[str, Any], env_cfg: HighwayConfig, trials: int, episod
 
 
 def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 1000,
-                 env_overrides: dict[str, Any] | None = None, gif: Path | None = None,
+                 env_overrides: dict[str, Any] | None = None, recordings: Sequence[Path] = (),
                  gui: bool = False, show_progress: bool = True,
                  deterministic: bool = True, profile: str | None = None) -> dict[str, Any]:
     """Evaluate one run; returns its table row (means and stds over trials). ``profile``:
@@ -162,7 +164,7 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     env_cfg = env_cfg.replace(**(env_overrides or {}))
     if gui:
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
-    elif gif is not None:
+    elif recordings:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
@@ -173,7 +175,7 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     except CheckpointError:
         venv.close()
         raise
-    frames = [] if gif is not None else None
+    frames = [] if recordings else None
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)
     mode = "greedy" if deterministic else "stochastic"
@@ -185,12 +187,10 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     folder = run_dir / EVAL_DIR / eval_setting(mode, profile or cfg.profile, env_cfg.penetration,
                                                env_cfg.flow_per_lane)
     row["tables"] = str(folder)
-    write_tables(folder, [row])  # the tables first: a failing GIF never loses them
+    write_tables(folder, [row])
     write_trials(folder, row, results, seed)
-    if gif is not None and frames:
-        import imageio.v2 as imageio
-
-        imageio.mimsave(gif, frames, duration=env_cfg.step_length, loop=0)
+    for path in recordings if frames else ():  # after the tables: a failing video never loses them
+        write_frames(path, frames, fps=1.0 / env_cfg.step_length)
     return row
 
 

@@ -47,7 +47,7 @@ def check_seed(seed: int, flag: str = "--seed") -> None:
 def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
     """A config.yaml read back gets the checks a command line gets (it may come from anyone):
     ValueError naming the file, the value and what is allowed."""
-    from .algos import ALGO_NAMES, check_hyperparams
+    from .algos import ALGO_NAMES, check_hyperparams, check_vec_env
     from .rewards import check_reward
 
     where = str(Path(run_dir) / CONFIG_FILE)
@@ -57,6 +57,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_reward(cfg.reward)  # a user's reward is imported from its recorded path
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
+        check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
         cfg.env_config, cfg.reward_cfg  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:
         raise ValueError(f"{where}: {err}") from None
@@ -111,6 +112,11 @@ class RunConfig:
     checkpoint_every: int = 50
     eval_every: int = 200
     eval_episodes: int = 20
+    video_every: int = 0
+    """Episodes between greedy clips in ``videos/`` and TensorBoard (0: none)."""
+    vec_env: str = "seats"
+    """``seats`` (this toolkit's VecEnv) or ``supersuit`` (PettingZoo's SB3 recipe, one row per
+    env slot: ``sb3_diffrew.supersuit_vec``)."""
     env: dict[str, Any] = field(default_factory=dict)
     reward_config: dict[str, Any] = field(default_factory=dict)
     hyperparams: dict[str, Any] = field(default_factory=dict)
@@ -190,8 +196,13 @@ def _upgrade_schedule(values: dict[str, Any], hp: dict[str, Any], copies: int) -
         hp.setdefault("epsilon_schedule", "linear")
 
 
+def config_text(cfg: RunConfig) -> str:
+    """``config.yaml``'s text (what ``--print-config`` prints and ``--config`` reads back)."""
+    return yaml.safe_dump(cfg.to_dict(), sort_keys=False)
+
+
 def save_config(run_dir: Path, cfg: RunConfig) -> None:
-    (run_dir / CONFIG_FILE).write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    (run_dir / CONFIG_FILE).write_text(config_text(cfg))
 
 
 def load_config(run_dir: Path) -> RunConfig:
@@ -227,10 +238,12 @@ def lock_run_dir(run_dir: Path):
     return fh
 
 
-def record_command(run_dir: Path, script: str, argv: list[str]) -> None:
+def record_command(run_dir: Path, module: str, argv: list[str]) -> None:
+    """Append the command that reproduces this step (``python -m <module> ...``: the same in a
+    clone and in an installed package) to ``command.txt``."""
     fd = os.open(Path(run_dir) / "command.txt", os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o644)
     with os.fdopen(fd, "a") as fh:
-        fh.write(shlex.join([sys.executable, script, *argv]) + "\n")
+        fh.write(shlex.join([sys.executable, "-m", module, *argv]) + "\n")
 
 
 MODEL_SUFFIX = ".safetensors"  # every algorithm (sb3_diffrew.persistence)

@@ -1,7 +1,7 @@
 """One env copy as M learner *seats*: the rows the learner computes on follow the vehicles.
 
-The PettingZoo env has K = 16 fixed slots because PettingZoo forbids reviving an agent within
-an episode; at the paper's densities 84-93 % of those slot-steps are empty. The vector layer is
+The PettingZoo env has K fixed slots (``n_slots``, 25) because PettingZoo forbids reviving an
+agent within an episode; at the paper's densities most of those slot-steps are empty. The vector layer is
 not bound by that rule: here a copy exposes M seats (``n_seats``, default 8), and a seat is
 reused within an episode. The rules, which keep MAPPO, MADQN and QMIX correct without any
 extra signal:
@@ -23,7 +23,6 @@ contributes a policy gradient or a replay transition.
 
 from __future__ import annotations
 
-from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,7 +32,7 @@ from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
 
-from .metrics import MetricsAccumulator
+from .episodes import EpisodeAccount
 from .rewards import RewardConfig, make_reward_env
 
 
@@ -113,20 +112,14 @@ class SeatedHighway:
         self.n_seats, self.with_state = n_seats, with_state
         self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
         self._episode_steps = env_config.episode_steps
-        self._step_length = env_config.step_length
         self._seat_of: dict[int, int] = {}  # env slot (agent cav_k) -> seat
         self._occupant: list[int | None] = [None] * n_seats
         self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
         self._empty_masks = np.tile(ONLY_KEEP_HOLD, (n_seats, 1))
-        self._new_episode()
+        self._account = EpisodeAccount(self.base, n_seats)
 
     def _new_episode(self) -> None:
-        self._metrics = MetricsAccumulator(self._step_length, self.base.config.d_max)
-        self._return = 0.0
-        self._components: dict[str, float] = defaultdict(float)
-        self._seated_steps = self._unseated_steps = self._steps = 0
-        stats = self.base.stats
-        self._inserted_at_start = (stats.get("cav_inserted", 0), stats.get("cav_uncontrolled", 0))
+        self._account.new_episode()
 
     # --- the two calls ------------------------------------------------------------------
     # Seats are keyed by the env's slot k (agent ``cav_k``): the copy steps the env by slot
@@ -148,7 +141,7 @@ class SeatedHighway:
         record = base.step_record
         per_cav, components = self.env.rewards_of(record) if out.acting else ([], {})
         reward_of = dict(zip(out.acting, per_cav))
-        self._account(out.acting, per_cav, components)
+        self._account.add_step(record, per_cav, components, sum(1 for k in out.acting if k in self._seat_of))
         end = base.episode_step >= self._episode_steps
         rew = {seat: reward_of.get(k, 0.0) for k, seat in self._seat_of.items()}
         acted = np.zeros(self.n_seats, dtype=bool)
@@ -168,7 +161,7 @@ class SeatedHighway:
                 freed.add(seat)
         summary = None
         if end:
-            summary = self._episode_summary()
+            summary = self._account.summary()
             self.env.reset()  # the traffic goes on; vehicles keep their seats
             self._new_episode()
             live = set(base._live_slots())
@@ -234,37 +227,6 @@ class SeatedHighway:
         traffic = self.base.traffic_state()
         per_seat = np.concatenate([occupied, seat_obs[:, : ob.N_OWN]], axis=1)
         return np.concatenate([per_seat.ravel(), traffic]).astype(np.float32)
-
-    # --- episode accounting ---------------------------------------------------------------
-    def _account(self, acting: list[int], per_cav: list[float], components: dict) -> None:
-        self._metrics.add_step(self.base.step_record)
-        self._steps += 1
-        seated = sum(1 for k in acting if k in self._seat_of)
-        self._seated_steps += seated
-        self._unseated_steps += len(acting) - seated
-        if acting:  # the team's reward; with per-CAV credit, the mean over the CAVs
-            self._return += sum(per_cav) / len(acting)
-            for name, value in components.items():
-                self._components[name] += value
-
-    def _episode_summary(self) -> dict[str, Any]:
-        self._metrics.end_episode()
-        cav_steps = self._seated_steps + self._unseated_steps
-        summary = {"team_return": self._return,
-                   "occupied_share": self._seated_steps / max(1, self._steps * self.n_seats),
-                   "unseated_share": self._unseated_steps / cav_steps if cav_steps else 0.0,
-                   "sumo_restarts": int(self.base.stats.get("sumo_restarts", 0)),
-                   # CAVs that entered this episode and found no slot (SUMO drove them)
-                   "uncontrolled_share": self._uncontrolled_share(),
-                   "components": dict(self._components), "metrics": self._metrics.summary(),
-                   "raw_metrics": self._metrics.raw()}
-        return summary
-
-    def _uncontrolled_share(self) -> float:
-        inserted0, uncontrolled0 = self._inserted_at_start
-        inserted = self.base.stats.get("cav_inserted", 0) - inserted0
-        uncontrolled = self.base.stats.get("cav_uncontrolled", 0) - uncontrolled0
-        return uncontrolled / inserted if inserted > 0 else 0.0
 
     def close(self) -> None:
         self.env.close()

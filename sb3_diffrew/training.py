@@ -13,7 +13,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 
 from .algos import build_model, default_hyperparams, load_model_file, make_algo_env, resolved_schedule
-from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard
+from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, VideoRecorder
 from .centering import VecReturnScaling, VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
@@ -62,14 +62,16 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     cfg.schedule = resolved_schedule(cfg.algo, hp, env_cfg.episode_steps, cfg.n_envs)
     steps_per_episode = env_cfg.episode_steps * cfg.n_seats
-    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, in_process=env_in_learner)
+    # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
+    in_process = env_in_learner and cfg.vec_env == "seats"
+    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, in_process=in_process, vec_env=cfg.vec_env)
     eval_venv = model = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
         # The evaluation worker is forked now, before the model exists: a worker forked later
         # holds a private copy of the learner's grown heap (~60 MB more, measured).
-        eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 else None
+        eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 or cfg.video_every > 0 else None
         start_episode = 0
         if resume:
             model, side = _resume_model(cfg, hp, run_dir, venv, device, resume)
@@ -96,8 +98,13 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
                                 keep_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
                                     episode_log, saver, seed=cfg.seed + EVAL_SEED_OFFSET)
+        callbacks = [episode_log, saver, evaluator]
+        if cfg.video_every > 0:
+            callbacks.append(VideoRecorder(run_dir, eval_venv, cfg.video_every, episode_log,
+                                           cfg.seed + EVAL_SEED_OFFSET, env_cfg.episode_steps,
+                                           fps=1.0 / env_cfg.step_length))
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
-        _learn(model, remaining, resume, episode_log, saver, evaluator, run_dir)
+        _learn(model, remaining, resume, callbacks, saver, run_dir, episode_log)
         saver.save(episode_log.episodes)
         final = run_dir / f"final{MODEL_SUFFIX}"
         saver.save_as(final, episode_log.episodes)
@@ -112,11 +119,10 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         venv.close()
 
 
-def _learn(model, remaining: int, resume, episode_log, saver, evaluator, run_dir: Path) -> None:
+def _learn(model, remaining: int, resume, callbacks: list, saver, run_dir: Path, episode_log) -> None:
     previous = signal.signal(signal.SIGTERM, _raise_terminate)
     try:
-        model.learn(total_timesteps=remaining, callback=[episode_log, saver, evaluator],
-                    reset_num_timesteps=not resume)
+        model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not resume)
     except (KeyboardInterrupt, _Terminate):
         path = saver.save(episode_log.episodes)
         print(f"\ninterrupted: checkpoint {path} written; continue with --resume {run_dir}")
@@ -224,15 +230,17 @@ def trim_progress(run_dir: Path, episodes: int) -> None:
 
 
 def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
-                      training: bool = True, in_process: bool = False):
+                      training: bool = True, in_process: bool = False, vec_env: str = "seats"):
     """The run's VecEnv as the algorithm reads it: worker processes, and with ``in_process``
     copy 0 in this process (libsumo: one simulation per process, so only one)."""
     return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
-                         training=training, in_process=in_process)
+                         training=training, in_process=in_process, vec_env=vec_env)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):
     env_cfg = cfg.env_config.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
+    if cfg.video_every > 0:  # frames are drawn only when a clip asks for them
+        env_cfg = env_cfg.replace(render_mode="rgb_array")
     venv = make_training_env(cfg, hp, env_cfg, 1, training=False)
     venv.seed(cfg.seed + EVAL_SEED_OFFSET)
     return venv

@@ -63,6 +63,8 @@ def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
             cmd, data = pickle.loads(message)
             if cmd == "reset":
                 _reply(conn, env.reset(*data))
+            elif cmd == "render":
+                _reply(conn, env.render())
             elif cmd == "close":
                 break
     except (KeyboardInterrupt, EOFError):
@@ -99,6 +101,8 @@ class _LocalCopy:
             self._result = self.env.step(data)
         elif cmd == "reset":
             self._result = self.env.reset(*data)
+        elif cmd == "render":
+            self._result = self.env.render()
         elif cmd == "close":
             self.env.close()
 
@@ -308,7 +312,12 @@ class HighwayVecEnv(VecEnv):
         self.closed = True
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return [copy.env.render() if isinstance(copy, _LocalCopy) else None for copy in self.copies]
+        """Each copy's frame (``render_mode="rgb_array"``; None otherwise), workers' too."""
+        if self._render_mode != "rgb_array":
+            return [None] * self.n_copies
+        for copy in self.copies:
+            copy.send(("render", None))
+        return [copy.recv() for copy in self.copies]
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         if attr_name == "render_mode":  # SB3's VecEnv asks for it when built

@@ -9,10 +9,10 @@ import math
 import numpy as np
 from test_training import run_train
 
-import train
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import default_hyperparams, make_algo_env
 from sb3_diffrew.centering import VecRewardCentering
+from sb3_diffrew.cli import train
 from sb3_diffrew.rewards import RewardCentering, RewardConfig
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-import train
 from envs.highway.config import HighwayConfig
+from sb3_diffrew.cli import train
 from sb3_diffrew.evaluation import evaluate_reference, evaluate_run
 
 

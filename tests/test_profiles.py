@@ -241,7 +241,7 @@ def test_keeping_speed_pays_above_18_m_s(make_env, speed, pays):
 
 # --- profile resolution -----------------------------------------------------------------
 def test_authors_profile_resolves_into_config_and_flags_override_it(tmp_path):
-    import train
+    from sb3_diffrew.cli import train
 
     assert train.main(["--profile", "authors", "--algo", "qmix", "--episodes", "1", "--run-dir",
                        str(tmp_path), "--run-name", "a", "--flow-per-lane", "200",
@@ -255,8 +255,7 @@ def test_authors_profile_resolves_into_config_and_flags_override_it(tmp_path):
 
 
 def test_a_run_is_evaluated_under_the_other_profile(tmp_path):
-    import evaluate
-    import train
+    from sb3_diffrew.cli import evaluate, train
 
     assert train.main(["--profile", "authors", "--episodes", "1", "--run-dir", str(tmp_path),
                        "--run-name", "a", "--eval-every", "0", "--no-progress"]) == 0
@@ -371,7 +370,7 @@ def test_position_seat_order_sorts_the_seats_by_position_every_step():
 
 @pytest.mark.parametrize("penetration, seats", [(0.25, 8), (0.5, 8), (0.75, 20), (1.0, 20)])
 def test_default_seats_follow_the_penetration(penetration, seats):
-    import train
+    from sb3_diffrew.cli import train
 
     args, _ = train.parse_args(["--penetration", str(penetration)])
     assert train.build_config(args).n_seats == seats

@@ -7,9 +7,9 @@ import numpy as np
 import pandas as pd
 from test_training import run_train
 
-import evaluate
 from envs.highway.config import HighwayConfig
 from envs.highway.scenario import EXIT_EDGES, ROAD
+from sb3_diffrew.cli import evaluate
 from sb3_diffrew.evaluation import evaluate_reference
 
 

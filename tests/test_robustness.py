@@ -19,11 +19,10 @@ import pytest
 import yaml
 from test_training import FAST, ROOT, TINY, run_train
 
-import evaluate
-import train
 from envs import highway_v0
 from envs.highway import sumo_backend
 from envs.highway.config import HighwayConfig
+from sb3_diffrew.cli import evaluate, train
 from sb3_diffrew.rewards import RewardConfig, make_reward_env
 
 

@@ -12,8 +12,7 @@ import pandas as pd
 import pytest
 from test_training import run_train
 
-import evaluate
-import train
+from sb3_diffrew.cli import evaluate, train
 from sb3_diffrew.run import load_config, own_eval_dir
 
 
@@ -119,7 +118,7 @@ def test_values_that_would_fail_later_exit_2_at_once(tmp_path, capsys, argv, say
 
 
 def test_sweep_dry_run_refuses_a_negative_seed(tmp_path, capsys):
-    import sweep
+    from sb3_diffrew.cli import sweep
 
     with pytest.raises(SystemExit) as err:
         sweep.main(["--seeds", "-1", "--dry-run", "--sweep-dir", str(tmp_path)])
@@ -222,7 +221,7 @@ def test_a_folder_that_stopped_before_its_first_checkpoint_says_how_to_start_aga
 
 
 def test_sweep_cells_whose_names_would_collide_exit_2(tmp_path, capsys):
-    import sweep
+    from sb3_diffrew.cli import sweep
 
     with pytest.raises(SystemExit) as err:
         sweep.main(["--penetrations", "0.5", "0.5000001", "--dry-run", "--sweep-dir", str(tmp_path)])
@@ -248,7 +247,7 @@ def test_flags_that_only_apply_to_runs_exit_2_with_policy_alone(capsys):
 
 
 def test_a_damaged_sweep_yaml_exits_2_with_a_message(tmp_path, capsys):
-    import sweep
+    from sb3_diffrew.cli import sweep
 
     (tmp_path / "grid").mkdir()
     (tmp_path / "grid" / "sweep.yaml").write_text("algos: [unclosed\n")
@@ -298,7 +297,7 @@ def test_the_report_skips_a_damaged_trials_csv_with_a_warning(tmp_path, capsys):
 
 
 def test_sweep_names_with_shell_syntax_exit_2(tmp_path, capsys):
-    import sweep
+    from sb3_diffrew.cli import sweep
 
     with pytest.raises(SystemExit) as err:
         sweep.main(["--name", "q;touch X;#", "--dry-run", "--sweep-dir", str(tmp_path)])
@@ -308,7 +307,7 @@ def test_sweep_names_with_shell_syntax_exit_2(tmp_path, capsys):
 def test_sweep_without_ray_says_which_command_installs_it(tmp_path, capsys, monkeypatch):
     import builtins
 
-    import sweep
+    from sb3_diffrew.cli import sweep
 
     real_import = builtins.__import__
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 import pytest
 import yaml
 
-import train
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import ALGO_NAMES, build_model, default_hyperparams, make_algo_env
+from sb3_diffrew.cli import train
 from sb3_diffrew.run import load_config
 
 PER_COPY = ("rollout_steps_per_copy", "train_freq_vector_steps")

@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-import sweep
+from sb3_diffrew.cli import sweep
 from sb3_diffrew.report import build_report
 from sb3_diffrew.run import load_config, own_eval_dir
 from sb3_diffrew.sweep import DONE_FILE
@@ -149,7 +149,7 @@ def test_a_failing_cell_is_retried_and_recorded_while_the_others_finish(tmp_path
     failures = pd.read_csv(tmp_path / "fail" / "failures.csv")
     assert failures["cell"].tolist() == ["ippo_gr_p0.5_s0"]
     log = (tmp_path / "fail" / "logs" / "ippo_gr_p0.5_s0.log").read_text()
-    assert log.count("train.py --no-progress --resume") == 2  # the first try and one retry
+    assert log.count("sb3_diffrew.cli.train --no-progress --resume") == 2  # the first try and one retry
 
 
 @pytest.mark.parametrize("bad, message", [

@@ -14,8 +14,7 @@ import pandas as pd
 import pytest
 import yaml
 
-import evaluate
-import train
+from sb3_diffrew.cli import evaluate, train
 from sb3_diffrew.run import load_config, own_eval_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,7 +41,7 @@ def test_train_then_evaluate_every_algo_and_reward(tmp_path, capsys, algo, rewar
     run = run_train(tmp_path, algo, reward)
     cfg = yaml.safe_load((run / "config.yaml").read_text())
     assert cfg["algo"] == algo and cfg["reward"] == reward and cfg["env"]["penetration"] == 1.0
-    assert "train.py" in (run / "command.txt").read_text()
+    assert "-m sb3_diffrew.cli.train" in (run / "command.txt").read_text()
     assert list((run / "tb").glob("events.out.tfevents.*"))
     assert list((run / "checkpoints").glob("ep_*"))
     progress = pd.read_csv(run / "progress.csv")

@@ -10,9 +10,7 @@ import pandas as pd
 import pytest
 import yaml
 
-import evaluate
-import sweep
-import train
+from sb3_diffrew.cli import evaluate, sweep, train
 from sb3_diffrew.run import load_config, own_eval_dir
 
 EXAMPLE = "examples.my_reward:speed_and_arrival"

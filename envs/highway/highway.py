@@ -61,6 +61,8 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         cfg = config.replace(**kwargs) if config is not None else HighwayConfig(**kwargs)
         self.config = cfg
         self.render_mode = cfg.render_mode
+        self._frame_outcomes: dict[str, int] = {}  # for rgb_array frames (_note_for_frames)
+        self._frame_events: list[tuple[str, float, int, int]] = []
         self.possible_agents = [f"cav_{k}" for k in range(cfg.n_slots)]
         self.agent_name_mapping = {a: k for k, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
@@ -118,6 +120,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         self.agents = [self.possible_agents[k] for k in live]
         obs, masks = self._observe(live)
         self.step_record = self._make_record([], [], [], ([], [], []), {}, 0)
+        self._frame_outcomes, self._frame_events = {}, []
         names = self.agents
         return ({a: obs[i] for i, a in enumerate(names)},
                 {a: self._slot_info(k, masks[i]) for i, (a, k) in enumerate(zip(names, live, strict=False))})
@@ -180,6 +183,8 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         entered = [] if truncate_all else [k for k in live if k not in exits and k not in was_acting]
         self.step_record = self._make_record(acting, acts, lane_cmd, prev, exits, collided,
                                              goals, lost)
+        if self.render_mode == "rgb_array":
+            self._note_for_frames(self.step_record)
         self.agents = [] if truncate_all else [
             self.possible_agents[k] for k in live if k not in exits
         ]
@@ -235,9 +240,26 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
-        r = self._road
-        return rd.draw(self.config.road_length, self.config.n_lanes, self.config.target_lanes,
-                       r["x"], r["lane"], r["cav"], r["goal"], self.config.cav_length)
+        r, cfg = self._road, self.config
+        events = [(kind, x, lane, self.episode_step - at) for kind, x, lane, at in self._frame_events
+                  if 0 <= self.episode_step - at < rd.EVENT_FRAMES]
+        return rd.draw_scene(rd.Scene(
+            cfg.road_length, cfg.n_lanes, cfg.target_lanes, r["x"], r["lane"], r["cav"], r["goal"],
+            cfg.cav_length, time_s=self.episode_step * cfg.step_length, step=self.episode_step,
+            episode_steps=cfg.episode_steps, outcomes=dict(self._frame_outcomes),
+            events=events))
+
+    def _note_for_frames(self, record: dict[str, Any]) -> None:
+        """This episode's outcomes and the last second's collisions and wrong-lane exits, for
+        ``render`` (only with ``render_mode="rgb_array"``)."""
+        self._frame_events = [e for e in self._frame_events if self.episode_step - e[3] < rd.EVENT_FRAMES]
+        outcomes = self._frame_outcomes
+        for outcome, x, lane in zip(record["exit"], record["x_prev"], record["lane_prev"], strict=True):
+            if not outcome:
+                continue
+            outcomes[outcome] = outcomes.get(outcome, 0) + 1
+            if outcome in ("collision", "wrong_lane"):
+                self._frame_events.append((outcome, float(x), int(lane), self.episode_step))
 
     def close(self) -> None:
         if self._sumo is not None:

@@ -39,6 +39,7 @@ _PPO: dict[str, Any] = {
         "clip_range": 0.2,
         "ent_coef": 0.01,
         "ent_coef_decay_episodes": 0,  # 0: constant; N: linearly to 0 over N episodes (beyond the paper)
+        "lr_decay_episodes": 0,        # the same for the learning rate (beyond the paper)
         "vf_coef": 0.5,
         "max_grad_norm": 10.0,
         "net_arch": [64, 64],
@@ -107,7 +108,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
     "rmsprop_alpha": (0.0, 1.0, False), "rmsprop_eps": (0.0, 1.0, False),
     "td_lambda": (0.0, 1.0, True), "updates_per_episode": (1, 1e6, True),
     "local_q_l1": (0.0, 1e3, True), "epsilon_decay": (0.0, 1.0, False),
-    "ent_coef_decay_episodes": (0, 1e9, True),
+    "ent_coef_decay_episodes": (0, 1e9, True), "lr_decay_episodes": (0, 1e9, True),
 }
 CHOICES: dict[str, tuple[str, ...]] = {
     "epsilon_schedule": ("episodic", "linear"),
@@ -170,6 +171,8 @@ def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs:
                 "epochs_per_update": int(hp["n_epochs"]), "minibatch_seat_samples": int(hp["batch_size"]),
                 "entropy": (f"{hp['ent_coef']:g} -> 0 over {hp['ent_coef_decay_episodes']} episodes"
                             if hp["ent_coef_decay_episodes"] else f"{hp['ent_coef']:g} constant"),
+                "learning_rate": (f"{hp['learning_rate']:g} -> 0 over {hp['lr_decay_episodes']} episodes"
+                                  if hp["lr_decay_episodes"] else f"{hp['learning_rate']:g} constant"),
                 "rollout_steps_per_copy": env_steps // n_envs}
     if algo == "madqn":
         every = int(hp["train_freq_env_steps"])
@@ -221,7 +224,8 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats
             n_steps=schedule["rollout_steps_per_copy"], batch_size=hp["batch_size"],
             n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
             ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
-            ent_coef_decay_episodes=hp["ent_coef_decay_episodes"], episode_seat_steps=steps_per_episode,
+            ent_coef_decay_episodes=hp["ent_coef_decay_episodes"], lr_decay_episodes=hp["lr_decay_episodes"],
+            episode_seat_steps=steps_per_episode,
             policy_kwargs=policy_kwargs, seed=seed, device=device, verbose=0)
     if algo == "madqn":
         from .madqn import MADQN
@@ -252,18 +256,40 @@ def needs_state(algo: str, hp: dict[str, Any]) -> bool:
     return algo in ("qmix", "mappo")
 
 
+VEC_ENVS = ("seats", "supersuit")
+
+
+def check_vec_env(vec_env: str, algo: str, reward) -> None:
+    """ValueError where ``vec_env`` cannot carry what ``algo`` and ``reward`` read."""
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"unknown vec_env {vec_env!r}: allowed are {VEC_ENVS}")
+    if vec_env == "supersuit" and algo in ("mappo", "qmix"):
+        raise ValueError(f"--vec-env supersuit carries no global state, which {algo} reads "
+                         "(its mixer or critic): use ippo or madqn, or --vec-env seats")
+    if vec_env == "supersuit" and isinstance(reward, str) and reward.lower() == "cr":
+        raise ValueError("--vec-env supersuit cannot center CR over all copies (the seat VecEnv's "
+                         "team_rewards()): use --vec-env seats for CR")
+
+
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
                   n_envs: int = 1, n_seats: int = 8, in_process: bool = False,
-                  reward_state: dict | None = None, training: bool = True):
-    """The VecEnv stack an algorithm reads: seats; CR's centering on GR in this process (one
-    estimate over all copies, ``reward_state`` restores it); the global state where the
-    algorithm needs it (appended to the observation for MAPPO's central critic). Training,
-    training-time evaluation and ``evaluate.py`` all build it here."""
-    from ..vec_env import make_vec_env
-
+                  reward_state: dict | None = None, training: bool = True, vec_env: str = "seats"):
+    """The VecEnv stack an algorithm reads: seats (or SuperSuit's one row per slot,
+    ``vec_env="supersuit"``); CR's centering on GR in this process (one estimate over all
+    copies, ``reward_state`` restores it); the global state where the algorithm needs it
+    (appended to the observation for MAPPO's central critic). Training, training-time
+    evaluation and ``evaluate.py`` all build it here."""
+    check_vec_env(vec_env, algo, reward)
     centered = isinstance(reward, str) and reward.lower() == "cr"
-    venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
-                        with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process)
+    if vec_env == "supersuit":
+        from ..supersuit_vec import make_supersuit_vec_env
+
+        venv = make_supersuit_vec_env(env_config, reward, reward_config, n_envs)
+    else:
+        from ..vec_env import make_vec_env
+
+        venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
+                            with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process)
     if centered:
         from ..centering import VecRewardCentering
 

@@ -195,25 +195,36 @@ class MAPPO(MaskablePPO):
     file_algo = "mappo"  # model files of both PPO variants (the critic's input size tells them apart)
 
     def __init__(self, *args, pipeline_rollouts: bool = True, ent_coef_decay_episodes: int = 0,
-                 episode_seat_steps: int | None = None, **kwargs) -> None:
+                 lr_decay_episodes: int = 0, episode_seat_steps: int | None = None, **kwargs) -> None:
         """``pipeline_rollouts``: act for one group of env copies while the other steps
         (``_pipelined_steps``; the same rollouts, faster) where the VecEnv allows it.
         ``ent_coef_decay_episodes``: 0 keeps ``ent_coef`` constant (SB3); N > 0 lowers it
         linearly to 0 over the first N finished episodes (of all copies: ``num_timesteps`` over
         ``episode_seat_steps``, the seat-steps of one copy's episode), so the policy the greedy
-        evaluation reads is the one training sharpened (beyond the paper, which is silent)."""
-        if ent_coef_decay_episodes and not episode_seat_steps:
-            raise ValueError("ent_coef_decay_episodes needs episode_seat_steps")
+        evaluation reads is the one training sharpened (beyond the paper, which is silent).
+        ``lr_decay_episodes``: the same for the learning rate (0: constant, the paper's)."""
+        if (ent_coef_decay_episodes or lr_decay_episodes) and not episode_seat_steps:
+            raise ValueError("ent_coef_decay_episodes and lr_decay_episodes need episode_seat_steps")
         kwargs.setdefault("rollout_buffer_class", ActiveSlotRolloutBuffer)
         self.pipeline_rollouts = pipeline_rollouts
         self.ent_coef_decay_episodes, self.episode_seat_steps = ent_coef_decay_episodes, episode_seat_steps
+        self.lr_decay_episodes = lr_decay_episodes
         super().__init__(*args, **kwargs)
         self.ent_coef_start = float(self.ent_coef)
 
+    def _left(self, decay_episodes: int) -> float:
+        """The share of a linear decay over ``decay_episodes`` finished episodes still left."""
+        return max(0.0, 1.0 - (self.num_timesteps // self.episode_seat_steps) / decay_episodes)
+
+    def _update_learning_rate(self, optimizers) -> None:
+        if self.lr_decay_episodes:  # by episodes, not SB3's progress (which a resume rescales)
+            lr = float(self.learning_rate) * self._left(self.lr_decay_episodes)
+            self.lr_schedule = lambda _progress: lr
+        super()._update_learning_rate(optimizers)
+
     def train(self) -> None:
         if self.ent_coef_decay_episodes:
-            episodes = self.num_timesteps // self.episode_seat_steps
-            self.ent_coef = self.ent_coef_start * max(0.0, 1.0 - episodes / self.ent_coef_decay_episodes)
+            self.ent_coef = self.ent_coef_start * self._left(self.ent_coef_decay_episodes)
             self.logger.record("train/ent_coef", self.ent_coef)
         super().train()
         self.logger.record("train/occupied_sample_share", self.rollout_buffer.active_share)

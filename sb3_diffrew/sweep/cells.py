@@ -17,7 +17,6 @@ import yaml
 from ..rewards import reward_label
 from ..run import check_no_symlinks, load_config, own_eval_dir
 
-REPO_ROOT = Path(__file__).resolve().parent.parent.parent
 SPEC_FILE = "sweep.yaml"
 DONE_FILE = "cell_done.json"
 PROGRESS_WINDOW = 100  # episodes in the running success rate and return reported to Tune
@@ -168,7 +167,8 @@ def update_threads(cpus_per_run: float) -> int:
 
 
 def train_command(spec: SweepSpec, cell: Cell, run: Path, cpus_per_run: float = 1.0) -> list[str]:
-    base = [sys.executable, str(REPO_ROOT / "train.py"), "--no-progress"]
+    # the package's modules, not a clone's files: a sweep runs from an installed package too
+    base = [sys.executable, "-m", "sb3_diffrew.cli.train", "--no-progress"]
     if cell.algo == "qmix":  # never more threads than the run reserved CPUs
         base += ["--update-threads", str(update_threads(cpus_per_run))]
     if (run / "config.yaml").exists():
@@ -180,7 +180,7 @@ def train_command(spec: SweepSpec, cell: Cell, run: Path, cpus_per_run: float = 
 
 
 def evaluate_command(spec: SweepSpec, run: Path) -> list[str]:
-    return [sys.executable, str(REPO_ROOT / "evaluate.py"), str(run), "--trials", str(spec.eval_trials),
+    return [sys.executable, "-m", "sb3_diffrew.cli.evaluate", str(run), "--trials", str(spec.eval_trials),
             "--episodes", str(spec.eval_episodes), "--no-reference", "--no-progress"]
 
 

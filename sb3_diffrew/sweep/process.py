@@ -9,8 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .cells import REPO_ROOT
-
 
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the process that started it dies (a lost node,
@@ -23,12 +21,12 @@ def _die_with_parent() -> None:
 class LoggedProcess:
     """A subprocess whose output is appended to a log file."""
 
-    def __init__(self, cmd: list[str], log: Path) -> None:
+    def __init__(self, cmd: list[str], log: Path, cwd: Path | None = None) -> None:
         log.parent.mkdir(parents=True, exist_ok=True)
         self.log = open(log, "a")  # noqa: SIM115 - closed in stop()/wait()
         self.log.write(f"\n$ {' '.join(cmd)}\n")
         self.log.flush()
-        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, cwd=REPO_ROOT,
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"},
                                      preexec_fn=_die_with_parent if sys.platform == "linux" else None)
 

@@ -42,6 +42,7 @@ def cell_trainable():
             self.spec = SweepSpec(**config["spec"])
             self.cell = Cell(**config["cell"])
             self.cpus_per_run = float(config["cpus_per_run"])
+            self.workdir = Path(config["workdir"])
             if not (self.folder / SPEC_FILE).exists():
                 raise RuntimeError(f"{self.folder} is not visible on node {socket.gethostname()}: on a "
                                    "cluster the sweep folder must be on a filesystem every node mounts "
@@ -54,7 +55,7 @@ def cell_trainable():
         def _start(self, cmd: list[str]) -> None:
             import ray
 
-            self.child = LoggedProcess(cmd, self.log_path)
+            self.child = LoggedProcess(cmd, self.log_path, cwd=self.workdir)
             self.child.log.write(f"# on host {socket.gethostname()}, Ray node "
                                  f"{ray.get_runtime_context().get_node_id()}\n")
             self.child.log.flush()
@@ -165,6 +166,8 @@ def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: fl
             trainable,
             param_space={"folder": str(folder), "spec": dataclasses.asdict(spec),
                          "cpus_per_run": cpus_per_run,
+                         # the sweep's own folder: a user's reward imports from there, as in train.py
+                         "workdir": str(Path.cwd()),
                          "cell": tune.grid_search([dataclasses.asdict(c) for c in cells
                                                    if status[c.name][0] != "done"])},
             tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent,

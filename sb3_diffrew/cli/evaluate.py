@@ -1,0 +1,205 @@
+"""Evaluate trained runs (greedy, or --stochastic) and reference policies; print the paper's table.
+
+    python evaluate.py runs/mappo_dr_p0.5_s0_...                 # the run's best and final models
+    python evaluate.py runs/a runs/b --trials 3 --episodes 1000   # the paper's protocol
+    python evaluate.py runs/a/checkpoints/ep_0000100.safetensors --gif a.gif
+    python evaluate.py runs/a --video drive.mp4          # 30 s of trial 1, with a legend
+    python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
+    python evaluate.py --policy keep --policy sumo --penetration 0.25  # reference policies only
+    python evaluate.py runs/a --profile authors                   # in the authors' scenario
+
+Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of
+continuing traffic. The paper uses 3 trials of 1000 episodes; the default here is 3 x 20.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from envs.highway.config import HighwayConfig
+from envs.highway.profiles import PROFILE_NAMES, profile_env
+from envs.highway.sumo_backend import check_display
+from sb3_diffrew.evaluation import (
+    REFERENCE_POLICIES,
+    CheckpointError,
+    evaluate_reference,
+    evaluate_run,
+    resolve_checkpoint,
+    resolve_models,
+    table_frame,
+    write_tables,
+)
+from sb3_diffrew.run import find_run_dir, load_config
+
+
+def has_model(run: Path) -> bool:
+    try:
+        resolve_checkpoint(run)
+    except CheckpointError:
+        return False
+    return True
+
+
+def latest_run(root: Path) -> Path:
+    """The newest run folder that holds a model (a run that failed before its first
+    checkpoint is skipped)."""
+    runs = sorted((p for p in root.glob("*") if (p / "config.yaml").exists() and has_model(p)),
+                  key=lambda p: (p / "config.yaml").stat().st_mtime)
+    if not runs:
+        print(f"error: no run folder with a model in {root}/ (train one with python train.py)",
+              file=sys.stderr)
+        raise SystemExit(2)
+    return runs[-1]
+
+
+def check_output_path(flag: str, path: Path, suffix: str) -> None:
+    """An output path that cannot be written is found before the evaluation, not after it."""
+    if path.suffix.lower() != suffix:
+        raise ValueError(f"{flag} {path}: the file name must end in {suffix}")
+    if path.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder, give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"{flag} {path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f"{flag} {path}: not writable")
+
+
+def check_gif_path(path: Path) -> None:
+    check_output_path("--gif", path, ".gif")
+
+
+def parse_args(argv: list[str] | None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_OR_CHECKPOINT",
+                   help="run folders or checkpoint files; 'latest' is the newest run in runs/")
+    p.add_argument("--policy", choices=REFERENCE_POLICIES, action="append", default=[],
+                   help="also (or only) evaluate a reference policy: keep (speed and lane), "
+                        "random (legal actions), sumo (SUMO drives the CAVs); repeatable")
+    p.add_argument("--stochastic", action="store_true",
+                   help="sample actions from the policy instead of the greedy (default) ones")
+    p.add_argument("--no-reference", action="store_true",
+                   help="skip the keep and sumo rows printed beside evaluated runs")
+    p.add_argument("--trials", type=int, default=3, help="independent trials (seeds)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes per trial (paper: 1000)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default=None,
+                   help="evaluate in this profile's scenario (paper, authors) at the run's penetration, "
+                        "e.g. a run trained under one profile in the other's (default: the run's own)")
+    p.add_argument("--penetration", type=float, default=None, help="evaluate at another CAV share")
+    p.add_argument("--flow-per-lane", type=float, default=None, help="evaluate at another density")
+    p.add_argument("--gif", type=Path, default=None, help="record a 30 s top-down GIF of trial 1")
+    p.add_argument("--video", type=Path, default=None,
+                   help="record the same 30 s as an MP4 video (H.264; the first model of the first run)")
+    p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI)")
+    p.add_argument("--plot", type=Path, default=None, help="also draw training curves to this PNG")
+    p.add_argument("--num-threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    if not args.runs and not args.policy:
+        p.error("give run folders (or 'latest') and/or --policy keep|random|sumo")
+    if not args.runs:  # reference policies only: these flags would do nothing
+        given = [flag for flag, on in (("--stochastic", args.stochastic), ("--gif", args.gif),
+                                       ("--video", args.video),
+                                       ("--plot", args.plot), ("--gui", args.gui)) if on]
+        if given:
+            p.error(f"{', '.join(given)} apply to trained runs; with --policy alone they would be "
+                    "ignored: give a run folder too")
+    if args.num_threads < 1:
+        p.error(f"--num-threads={args.num_threads} must be >= 1")
+    if args.trials < 1 or args.episodes < 1:
+        p.error("--trials and --episodes must be >= 1")
+    try:
+        if args.gif is not None:
+            check_gif_path(args.gif)
+        if args.video is not None:
+            check_output_path("--video", args.video, ".mp4")
+        if args.plot is not None:
+            check_output_path("--plot", args.plot, ".png")
+        if args.gui:
+            check_display(HighwayConfig(render_mode="human", backend="traci"))
+        for run in args.runs:  # every run folder gets eval/ written into it
+            if str(run) != "latest" and run.exists():
+                folder = find_run_dir(run)
+                if not os.access(folder, os.W_OK):
+                    raise ValueError(f"{folder} is not writable: its evaluation tables go into {folder}/eval")
+    except (ValueError, FileNotFoundError) as err:
+        p.error(str(err))
+    return args
+
+
+def print_table(rows: list[dict], title: str) -> None:
+    frame = table_frame(rows)
+    table = Table(title=title)
+    for col in frame.columns:
+        table.add_column(col)
+    for _, line in frame.iterrows():
+        table.add_row(*map(str, line.values))
+    Console(width=220).print(table)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.num_threads)
+    overrides = {k: v for k, v in (("penetration", args.penetration),
+                                   ("flow_per_lane", args.flow_per_lane)) if v is not None}
+    show = not args.no_progress
+    rows, references = [], []
+    args.runs = [latest_run(Path("runs")) if str(r) == "latest" else r for r in args.runs]
+    try:
+        env_configs = []
+        for target in args.runs:
+            for i, model in enumerate(resolve_models(target)[1]):  # a run folder: best and final
+                recordings = [p for p in (args.gif, args.video) if p is not None] if i == 0 else []
+                rows.append(evaluate_run(model, args.trials, args.episodes, args.seed, overrides,
+                                         recordings, args.gui, show,
+                                         deterministic=not args.stochastic,
+                                         profile=args.profile))
+            cfg = load_config(find_run_dir(target))
+            env_cfg = cfg.env_config if args.profile is None else \
+                profile_env(args.profile, penetration=cfg.env_config.penetration)
+            env_configs.append((rows[-1]["profile"], env_cfg.replace(**overrides)))
+        wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
+        if not env_configs:
+            env_configs = [(args.profile or "paper", profile_env(args.profile or "paper", **overrides))]
+        unique = {json.dumps(c.to_dict(), sort_keys=True): (name, c) for name, c in env_configs}
+        for name, env_cfg in unique.values():
+            for policy in wanted:
+                references.append(evaluate_reference(policy, env_cfg.replace(render_mode=None),
+                                                     args.trials, args.episodes, args.seed, show,
+                                                     profile=name))
+    except (CheckpointError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for folder in dict.fromkeys(row["tables"] for row in rows):  # each run's tables: its models
+        own = [r for r in rows if r["tables"] == folder]           # and the references of its setting
+        same = [r for r in references if (r["penetration"], r["flow_per_lane"], r["profile"]) ==
+                (own[0]["penetration"], own[0]["flow_per_lane"], own[0]["profile"])]
+        write_tables(Path(folder), [*own, *same])
+    mode = "stochastic" if args.stochastic else "greedy"
+    print_table(rows + references, f"{mode.capitalize()} evaluation: {args.trials} trials x "
+                f"{args.episodes} episodes (reference rows: keep, sumo, random policies)")
+    for row in rows + references:
+        print(f"collisions per CAV [{row['run']}]: {row['collisions_per_cav_mean']:.3f}"
+              f"±{row['collisions_per_cav_std']:.3f}" +
+              (f"; tables in {row['tables']}" if row.get("tables") else ""))
+    if args.plot is not None and args.runs:
+        from sb3_diffrew.plot import plot_runs
+
+        plot_runs([Path(r) for r in args.runs], args.plot)
+        print(f"training curves: {args.plot}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""Run the paper's grid (algorithms x rewards x penetrations x seeds) on Ray Tune.
+
+    python sweep.py --dry-run                                   # the 108 cells and the CPU plan
+    python sweep.py --episodes 20 --eval-episodes 5 --name smoke
+    python sweep.py --algos mappo --rewards dr gr --seeds 0 1 2 --episodes 2000 --name mappo
+    python sweep.py --profile authors --name authors            # the setting of the authors' code
+    python sweep.py --address auto --name paper                 # on a running Ray cluster
+
+Each cell is a ``train.py`` run (a plain run folder under ``sweeps/<name>/runs/``) followed by
+``evaluate.py`` (--eval-trials x --eval-episodes, the best checkpoint). Without --address a
+local Ray is started and this machine's cores are packed with runs; each run asks for
+--cpus-per-run CPUs (default: --n-envs + 1, its learner and its env workers). Running the same
+command again resumes: finished cells are skipped, interrupted ones continue from their last
+checkpoint, failed ones are tried again. Ctrl-C stops the runs; each saves a checkpoint.
+Then: ``python -m sb3_diffrew.report sweeps/<name>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from sb3_diffrew.cli import train
+from sb3_diffrew.profiles import PROFILE_NAMES
+from sb3_diffrew.run import SAFE_NAME
+from sb3_diffrew.sweep import SweepError, SweepSpec, cell_status, check_fits, record_spec, sweep_dir
+
+PAPER_GRID = {"algos": ["qmix", "madqn", "mappo"], "rewards": ["gr", "cr", "dr"],
+              "penetrations": [0.25, 0.5, 0.75, 1.0], "seeds": [0, 1, 2]}
+
+
+def parse_args(argv: list[str] | None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--algos", nargs="+", default=PAPER_GRID["algos"], help="algorithms axis")
+    p.add_argument("--rewards", nargs="+", default=PAPER_GRID["rewards"], help="rewards axis")
+    p.add_argument("--penetrations", nargs="+", type=float, default=PAPER_GRID["penetrations"],
+                   help="CAV penetration axis")
+    p.add_argument("--seeds", nargs="+", type=int, default=PAPER_GRID["seeds"], help="seeds axis")
+    p.add_argument("--episodes", type=int, default=50000, help="training budget of every run (paper: 50000)")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="paper",
+                   help="settings profile of every run: paper or authors (see train.py)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="train.py --set passed to every run; repeatable")
+    p.add_argument("--eval-trials", type=int, default=3, help="evaluation trials per run (paper: 3)")
+    p.add_argument("--eval-episodes", type=int, default=1000, help="episodes per trial (paper: 1000)")
+    p.add_argument("--n-envs", type=int, default=1, help="env copies (worker processes) of each run")
+    p.add_argument("--cpus-per-run", type=float, default=None,
+                   help="CPUs Ray reserves per run (default: n-envs + 1). A learner and its workers "
+                        "take turns, so 1 packs two --n-envs 1 runs on 2 cores (see README)")
+    p.add_argument("--name", default="grid", help="the sweep's folder: <sweep-dir>/<name>")
+    p.add_argument("--sweep-dir", type=Path, default=Path("sweeps"),
+                   help="folder of sweeps (on a cluster: a filesystem every node mounts at one path)")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to join ('auto', 'ray://host:10001'); default: a local Ray")
+    p.add_argument("--num-cpus", type=int, default=None,
+                   help="CPUs of the local Ray (default: this machine's); ignored with --address")
+    p.add_argument("--max-concurrent", type=int, default=None, help="cap on runs at once")
+    p.add_argument("--max-retries", type=int, default=2, help="retries of a crashed run")
+    p.add_argument("--dry-run", action="store_true", help="print the cells and the CPU plan, run nothing")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p, p.parse_args(argv)
+
+
+def require_ray() -> None:
+    """Ray is the sweep's engine, an extra of the package: say how to install it."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        raise SweepError('sweep.py runs its cells on Ray Tune, which is not installed here: '
+                         'pip install -e ".[sweep]" (or ".[dev]", which includes it)') from None
+
+
+def check_args(args: argparse.Namespace) -> SweepSpec:
+    """The sweep's spec; ValueError naming the bad value. Every cell's train.py configuration
+    is built here, so a bad --set or axis value fails before Ray starts."""
+    for name in ("algos", "rewards", "penetrations", "seeds"):
+        values = getattr(args, name)
+        if len(set(values)) != len(values):
+            raise ValueError(f"--{name} lists a value twice: {values}")
+    if not SAFE_NAME.fullmatch(args.name or ""):
+        raise ValueError(f"--name={args.name!r} is not allowed: use letters, digits and . _ + - "
+                         "(not first), e.g. grid or mappo_2000")
+    for flag, value in (("eval-trials", args.eval_trials), ("eval-episodes", args.eval_episodes)):
+        if value < 1:
+            raise ValueError(f"--{flag}={value} must be >= 1")
+    if args.max_retries < 0:
+        raise ValueError(f"--max-retries={args.max_retries} must be >= 0")
+    if args.max_concurrent is not None and args.max_concurrent < 1:
+        raise ValueError("--max-concurrent must be >= 1")
+    if args.cpus_per_run is not None and args.cpus_per_run <= 0:
+        raise ValueError("--cpus-per-run must be > 0")
+    spec = SweepSpec(name=args.name, algos=list(args.algos), rewards=list(args.rewards),
+                     penetrations=list(args.penetrations), seeds=list(args.seeds), episodes=args.episodes,
+                     sets=list(args.set), eval_trials=args.eval_trials, eval_episodes=args.eval_episodes,
+                     n_envs=args.n_envs, profile=args.profile)
+    names = [c.name for c in spec.cells()]
+    clashes = sorted({n for n in names if names.count(n) > 1})
+    if clashes:
+        raise ValueError(f"cells {clashes} would share a run folder (penetrations that round to the "
+                         f"same name: {list(args.penetrations)}): give penetrations that differ in 6 "
+                         "significant digits")
+    for cell in spec.cells():
+        argv = ["--algo", cell.algo, "--reward", cell.reward, "--penetration", str(cell.penetration),
+                "--seed", str(cell.seed), "--episodes", str(spec.episodes), "--n-envs", str(spec.n_envs),
+                "--profile", spec.profile,
+                *[a for item in spec.sets for a in ("--set", item)]]
+        try:
+            train.build_config(train.parse_args(argv)[0])
+        except SystemExit:  # argparse rejected a choice (an unknown algorithm or reward)
+            raise ValueError(f"cell {cell.name}: train.py rejects {' '.join(argv)}") from None
+    return spec
+
+
+def print_plan(spec: SweepSpec, folder: Path, cpus_per_run: float, cpus: float,
+               max_concurrent: int | None) -> None:
+    table = Table(title=f"sweep {spec.name}: {len(spec.cells())} cells in {folder}")
+    for col in ("cell", "status", "episodes"):
+        table.add_column(col)
+    counts: dict[str, int] = {}
+    for cell in spec.cells():
+        status, episodes = cell_status(folder, spec, cell)
+        counts[status] = counts.get(status, 0) + 1
+        table.add_row(cell.name, status, f"{episodes}/{spec.episodes}")
+    Console(width=120).print(table)
+    at_once = int(cpus // cpus_per_run)
+    if max_concurrent is not None:
+        at_once = min(at_once, max_concurrent)
+    print(f"{counts}; each run: {spec.n_envs} env copies, {cpus_per_run:g} CPUs reserved; "
+          f"{cpus:g} CPUs -> up to {at_once} runs at once; evaluation {spec.eval_trials} x "
+          f"{spec.eval_episodes} episodes per run")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, args = parse_args(argv)
+    try:
+        spec = check_args(args)
+        cpus_per_run = args.cpus_per_run if args.cpus_per_run is not None else spec.n_envs + 1
+        folder = sweep_dir(args.sweep_dir, spec.name)
+        local_cpus = args.num_cpus or os.cpu_count() or 1
+        if args.address is None:
+            check_fits(cpus_per_run, local_cpus)
+        if args.dry_run:
+            print_plan(spec, folder, cpus_per_run, local_cpus, args.max_concurrent)
+            return 0
+        require_ray()
+        record_spec(folder, spec)
+    except (ValueError, SweepError) as err:
+        parser.error(str(err))
+    except OSError as err:
+        parser.error(f"cannot use sweep folder: {err}")
+    todo = [c for c in spec.cells() if cell_status(folder, spec, c)[0] != "done"]
+    if not todo:
+        print(f"all {len(spec.cells())} cells of {folder} are done; report: "
+              f"python -m sb3_diffrew.report {folder}")
+        return 0
+    from sb3_diffrew.sweep import record_failures, run_sweep
+
+    try:
+        finished, failures = run_sweep(spec, folder, todo, cpus_per_run, args.address, args.num_cpus,
+                                       args.max_concurrent, args.max_retries, not args.no_progress)
+    except SweepError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nstopped: every run saved a checkpoint; run the same command to go on", file=sys.stderr)
+        return 130
+    if failures:
+        record_failures(folder, failures)
+    left = [c for c in spec.cells() if cell_status(folder, spec, c)[0] != "done"]
+    print(f"\n{len(spec.cells()) - len(left)}/{len(spec.cells())} cells done in {folder}"
+          + (f"; {len(failures)} failed after {args.max_retries} retries (see {folder}/failures.csv)"
+             if failures else "")
+          + (f"; {len(left)} not done: run the same command to go on" if left else "")
+          + f"\nreport: python -m sb3_diffrew.report {folder}")
+    return 1 if failures or left else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,113 @@
+"""The command line as a package: ``--config`` and ``--print-config``, the ``sb3-diffrew``
+dispatcher, and a non-editable ``pip install .`` whose installed commands train, sweep and
+report from outside the clone."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+import yaml
+
+from sb3_diffrew import cli
+from sb3_diffrew.cli import train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _printed_config(capsys, argv: list[str]) -> dict:
+    capsys.readouterr()
+    assert train.main([*argv, "--print-config"]) == 0
+    return yaml.safe_load(capsys.readouterr().out)
+
+
+def test_print_config_prints_the_resolved_config_and_writes_nothing(tmp_path, capsys):
+    cfg = _printed_config(capsys, ["--algo", "ippo", "--set", "ent_coef_decay_episodes=30",
+                                   "--run-dir", str(tmp_path / "runs")])
+    assert cfg["algo"] == "ippo" and cfg["hyperparams"]["ent_coef_decay_episodes"] == 30
+    assert cfg["schedule"]["entropy"] == "0.01 -> 0 over 30 episodes"
+    assert cfg["env"]["penetration"] == 0.5 and cfg["vec_env"] == "seats"
+    assert not (tmp_path / "runs").exists()
+
+
+def test_config_file_is_the_base_that_flags_and_set_override(tmp_path, capsys):
+    first = _printed_config(capsys, ["--algo", "madqn", "--penetration", "0.75",
+                                     "--set", "learning_rate=1e-4", "--set", "reward.dr_sigma=40"])
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml.safe_dump(first))
+    again = _printed_config(capsys, ["--config", str(path)])
+    assert again == first  # a config.yaml read back resolves to itself
+    changed = _printed_config(capsys, ["--config", str(path), "--seed", "3", "--set", "gamma=0.9",
+                                       "--penetration", "0.25"])
+    assert changed["algo"] == "madqn" and changed["seed"] == 3
+    assert changed["hyperparams"]["gamma"] == 0.9 and changed["hyperparams"]["learning_rate"] == 1e-4
+    assert changed["env"]["penetration"] == 0.25 and changed["reward_config"]["dr_sigma"] == 40
+
+
+@pytest.mark.parametrize("text, message", [
+    ("algo: ippo\nwarp: 9\n", "unknown keys ['warp']"),
+    ("seed: three\n", "seed='three' must be int"),
+    ("algo: sac\n", "not one of"),
+    ("env: 5\n", "env must be a mapping"),
+    ("env:\n  penetration: 2.0\n", "penetration"),
+    ("- a list\n", "not a mapping"),
+])
+def test_a_bad_config_file_exits_2_naming_what_is_wrong(tmp_path, capsys, text, message):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(SystemExit) as err:
+        train.main(["--config", str(path), "--run-dir", str(tmp_path / "runs")])
+    assert err.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_dispatcher_runs_a_subcommand_and_refuses_an_unknown_one(capsys):
+    assert cli.main(["train", "--algo", "qmix", "--print-config"]) == 0
+    assert "algo: qmix" in capsys.readouterr().out
+    assert cli.main(["fly"]) == 2
+    assert "unknown command 'fly'" in capsys.readouterr().err
+    assert cli.main([]) == 2
+
+
+@pytest.mark.slow  # ~45 s: a venv, an install, a Ray sweep
+def test_non_editable_install_gives_commands_that_train_sweep_and_report(tmp_path):
+    """``pip install .`` (not -e) into a fresh venv; the commands run from a folder outside the
+    clone, so nothing can come from the clone's files. The venv reuses this environment's
+    installed dependencies (a path entry, no network); the package itself is copied in."""
+    venv = tmp_path / "venv"
+    # without pip: this environment's pip and setuptools (through the path entry) build it
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
+    bin_dir = venv / "bin"
+    ask = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    site = Path(subprocess.run([bin_dir / "python", "-c", ask], check=True, capture_output=True,
+                               text=True).stdout.strip())
+    (site / "_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    source = tmp_path / "source"  # a copy: the build writes build/ and egg-info beside the sources
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
+        ".git", ".venv", "runs", "sweeps", "build", "*.egg-info", "__pycache__", ".*_cache"))
+    subprocess.run([bin_dir / "python", "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q",
+                    str(source)], check=True, env=env, cwd=tmp_path)
+    shutil.rmtree(source)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+
+    def run(*argv: str, timeout: float = 300) -> subprocess.CompletedProcess:
+        return subprocess.run([str(bin_dir / argv[0]), *argv[1:]], cwd=work, env=env, timeout=timeout,
+                              capture_output=True, text=True)
+
+    where = run("python", "-c", "import sb3_diffrew, envs; print(sb3_diffrew.__file__, envs.__file__)")
+    assert where.returncode == 0 and str(ROOT) not in where.stdout and str(venv) in where.stdout
+    done = run("sb3-diffrew-sweep", "--name", "tiny", "--algos", "ippo", "--rewards", "dr",
+               "--penetrations", "0.5", "--seeds", "0", "--episodes", "1", "--eval-trials", "1",
+               "--eval-episodes", "1", "--n-envs", "1", "--set", "env.warmup_steps=20",
+               "--set", "episodes_per_update=1", "--set", "batch_size=64", "--no-progress")
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    report = run("sb3-diffrew", "report", "sweeps/tiny")
+    assert report.returncode == 0, report.stdout[-3000:] + report.stderr[-3000:]
+    assert list((work / "sweeps" / "tiny").rglob("*.md"))
