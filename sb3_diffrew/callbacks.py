@@ -105,8 +105,9 @@ class EpisodeLogger(BaseCallback):
     def _log(self, s: dict[str, Any], episode: int) -> None:
         now, steps = time.perf_counter(), self.num_timesteps
         if steps > self._clock[1]:  # copies finishing in the same step share one rate
-            n_seats = self.training_env.n_seats
-            self._rate = (steps - self._clock[1]) / n_seats / max(now - self._clock[0], 1e-9)
+            # seat-decisions -> simulation steps (what a user waits for)
+            per_step = getattr(self.training_env, "decision_interval", 1) / self.training_env.n_seats
+            self._rate = (steps - self._clock[1]) * per_step / max(now - self._clock[0], 1e-9)
             self._clock = (now, steps)
         env_steps_per_s = self._rate
         row = {"episode": episode, "timesteps": steps, "time_s": now - self._start,

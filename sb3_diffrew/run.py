@@ -58,6 +58,9 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
         check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
+        from .seats import check_decision_interval
+
+        check_decision_interval(cfg.decision_interval, cfg.env_config)
         cfg.env_config, cfg.reward_cfg  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:
         raise ValueError(f"{where}: {err}") from None
@@ -112,6 +115,10 @@ class RunConfig:
     checkpoint_every: int = 50
     eval_every: int = 200
     eval_episodes: int = 20
+    decision_interval: int = 1
+    """Simulation steps per decision of the learner (1: the paper's decision every 0.1 s;
+    k > 1: the action's lane change in the first of k steps, its speed action in all of them,
+    beyond the paper; ``sb3_diffrew.seats``)."""
     video_every: int = 0
     """Episodes between greedy clips in ``videos/`` and TensorBoard (0: none)."""
     vec_env: str = "seats"
@@ -127,6 +134,11 @@ class RunConfig:
     @property
     def env_config(self) -> HighwayConfig:
         return HighwayConfig.from_dict(self.env)
+
+    @property
+    def decisions_per_episode(self) -> int:
+        """The learner's steps per episode (what the schedules count)."""
+        return self.env_config.episode_steps // self.decision_interval
 
     @property
     def reward_cfg(self) -> RewardConfig:

@@ -35,6 +35,8 @@ from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
 from .episodes import EpisodeAccount
 from .rewards import RewardConfig, make_reward_env
 
+HOLD_LANE_OFFSET = 3  # action 3 * lat + lon with lat = 1: hold lane
+
 
 @dataclass
 class SeatStep:
@@ -86,6 +88,13 @@ def check_n_seats(n_seats: int, env_config: HighwayConfig) -> None:
                          f"({env_config.n_slots})")
 
 
+def check_decision_interval(k: int, env_config: HighwayConfig) -> None:
+    """Simulation steps per decision: a positive integer dividing the episode's steps."""
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1 or env_config.episode_steps % k:
+        raise ValueError(f"decision_interval={k!r} is not allowed: give a positive integer that divides "
+                         f"episode_steps ({env_config.episode_steps}); 1 is the paper's decision every step")
+
+
 def default_n_seats(env_config: HighwayConfig) -> int:
     """Seats when none are asked for. Measured with 25 slots, CAVs entering at 5 m/s and every
     CAV keeping speed and lane (the worst case, `benchmarks/seat_capacity.py`): 8 seats leave
@@ -105,8 +114,10 @@ class SeatedHighway:
 
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_seats: int = 8,
-                 with_state: bool = False) -> None:
+                 with_state: bool = False, decision_interval: int = 1) -> None:
         check_n_seats(n_seats, env_config)
+        check_decision_interval(decision_interval, env_config)
+        self.decision_interval = decision_interval
         self.base = HighwayEnv(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
         self.n_seats, self.with_state = n_seats, with_state
@@ -135,30 +146,50 @@ class SeatedHighway:
         return self._output({}, {}, {}, {}, None)
 
     def step(self, actions: np.ndarray) -> SeatStep:
-        """``actions``: one per seat; empty seats' actions are ignored."""
+        """``actions``: one per seat; empty seats' actions are ignored. One decision: with
+        ``decision_interval`` k > 1, k simulation steps, the seat's lane change (if any) in the
+        first and its longitudinal action in all of them; rewards summed over them."""
         base = self.base
-        out = base.step_slots({k: int(actions[seat]) for k, seat in self._seat_of.items()})
-        record = base.step_record
-        per_cav, components = self.env.rewards_of(record) if out.acting else ([], {})
-        reward_of = dict(zip(out.acting, per_cav))
-        self._account.add_step(record, per_cav, components, sum(1 for k in out.acting if k in self._seat_of))
-        end = base.episode_step >= self._episode_steps
-        rew = {seat: reward_of.get(k, 0.0) for k, seat in self._seat_of.items()}
+        rew: dict[int, float] = {}  # seat -> this decision's reward
         acted = np.zeros(self.n_seats, dtype=bool)
-        acted[list(rew)] = True
         terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
-        for k, seat in list(self._seat_of.items()):
-            outcome = out.exits.get(k)  # None: still driving; "": lost in a SUMO restart
-            if outcome is None and not out.truncate_all:
-                continue
-            terminal_obs[seat] = out.obs_of(k)
-            done_seats[seat] = bool(outcome)
-            if outcome:
-                exits[seat] = outcome
-            if not end or outcome:  # at the time limit vehicles keep their seats
-                del self._seat_of[k]
-                self._occupant[seat] = None
-                freed.add(seat)
+        team, entered = float("nan"), []
+        for sub in range(self.decision_interval):
+            if sub == 0:
+                acts = {k: int(actions[seat]) for k, seat in self._seat_of.items()}
+            else:  # the same speed action, hold lane
+                acts = {k: HOLD_LANE_OFFSET + int(actions[seat]) % 3 for k, seat in self._seat_of.items()}
+            out = base.step_slots(acts)
+            record = base.step_record
+            per_cav, components = self.env.rewards_of(record) if out.acting else ([], {})
+            reward_of = dict(zip(out.acting, per_cav))
+            self._account.add_step(record, per_cav, components,
+                                   sum(1 for k in out.acting if k in self._seat_of))
+            end = base.episode_step >= self._episode_steps
+            first = True
+            for k, seat in self._seat_of.items():
+                r = reward_of.get(k, 0.0)
+                rew[seat] = rew.get(seat, 0.0) + r
+                if first:  # the first seated CAV's reward: the team reward (CR's centering)
+                    team = r if sub == 0 else team + r
+                    first = False
+            if sub == 0:
+                acted[list(rew)] = True
+            for k, seat in list(self._seat_of.items()):
+                outcome = out.exits.get(k)  # None: still driving; "": lost in a SUMO restart
+                if outcome is None and not out.truncate_all:
+                    continue
+                terminal_obs[seat] = out.obs_of(k)
+                done_seats[seat] = bool(outcome)
+                if outcome:
+                    exits[seat] = outcome
+                if not end or outcome:  # at the time limit vehicles keep their seats
+                    del self._seat_of[k]
+                    self._occupant[seat] = None
+                    freed.add(seat)
+            entered += out.entered
+            if end:
+                break
         summary = None
         if end:
             summary = self._account.summary()
@@ -171,12 +202,12 @@ class SeatedHighway:
                 freed.add(seat)
             candidates = base._live_slots()
         else:  # PettingZoo's order: the acting CAVs still on the road, then those that entered
-            candidates = [k for k in out.acting if k in out.row_of] + out.entered
+            candidates = [k for k in out.acting if k in out.row_of] + \
+                [k for k in dict.fromkeys(entered) if k in out.row_of and k not in out.acting]
         self._cooling = freed
         self._seat_new(candidates)
         result = self._output(rew, done_seats, terminal_obs, exits, summary, end)
-        # The first seated CAV's reward: the team reward (CR's centering reads it).
-        result.team_reward = next(iter(rew.values())) if rew else float("nan")
+        result.team_reward = team if rew else float("nan")
         result.acted = acted
         return result
 
@@ -235,4 +266,5 @@ class SeatedHighway:
         return self.base.render()
 
 
-__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "check_n_seats", "seat_state_dim"]
+__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "check_decision_interval", "check_n_seats",
+           "seat_state_dim"]

@@ -60,8 +60,9 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     env_cfg = cfg.env_config
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    cfg.schedule = resolved_schedule(cfg.algo, hp, env_cfg.episode_steps, cfg.n_envs)
-    steps_per_episode = env_cfg.episode_steps * cfg.n_seats
+    decisions = cfg.decisions_per_episode
+    cfg.schedule = resolved_schedule(cfg.algo, hp, decisions, cfg.n_envs)
+    steps_per_episode = decisions * cfg.n_seats
     # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
     in_process = env_in_learner and cfg.vec_env == "seats"
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, in_process=in_process, vec_env=cfg.vec_env)
@@ -84,7 +85,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             venv.seed(cfg.seed + start_episode)  # fresh, reproducible traffic after the resume
         else:
             save_config(run_dir, cfg)
-            model = build_model(cfg.algo, venv, hp, env_cfg.episode_steps, cfg.n_seats,
+            model = build_model(cfg.algo, venv, hp, decisions, cfg.n_seats,
                                 cfg.seed, device)
         if update_threads is not None:
             model.update_threads = update_threads  # a setting of the command (command.txt)
@@ -101,8 +102,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         callbacks = [episode_log, saver, evaluator]
         if cfg.video_every > 0:
             callbacks.append(VideoRecorder(run_dir, eval_venv, cfg.video_every, episode_log,
-                                           cfg.seed + EVAL_SEED_OFFSET, env_cfg.episode_steps,
-                                           fps=1.0 / env_cfg.step_length))
+                                           cfg.seed + EVAL_SEED_OFFSET, decisions,
+                                           fps=1.0 / (env_cfg.step_length * cfg.decision_interval)))
         remaining = max(0, cfg.episodes - start_episode) * steps_per_episode
         _learn(model, remaining, resume, callbacks, saver, run_dir, episode_log)
         saver.save(episode_log.episodes)
@@ -150,10 +151,9 @@ def _resume_model(cfg: RunConfig, hp: dict[str, Any], run_dir: Path, venv, devic
         list(reversed(checkpoints(run_dir)))
     if not candidates:
         raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
-    env_cfg = cfg.env_config
     for ckpt in candidates:
         try:
-            model = load_model_file(cfg.algo, ckpt, venv, hp, env_cfg.episode_steps, cfg.n_seats,
+            model = load_model_file(cfg.algo, ckpt, venv, hp, cfg.decisions_per_episode, cfg.n_seats,
                                     cfg.seed, device)
             side = load_sidecar(ckpt)
         except (UnsafeOrUnreadableModel, ValueError) as err:  # ValueError: a broken .json
@@ -234,7 +234,8 @@ def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
     """The run's VecEnv as the algorithm reads it: worker processes, and with ``in_process``
     copy 0 in this process (libsumo: one simulation per process, so only one)."""
     return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
-                         training=training, in_process=in_process, vec_env=vec_env)
+                         training=training, in_process=in_process, vec_env=vec_env,
+                         decision_interval=cfg.decision_interval)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):

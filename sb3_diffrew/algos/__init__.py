@@ -273,13 +273,16 @@ def check_vec_env(vec_env: str, algo: str, reward) -> None:
 
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
                   n_envs: int = 1, n_seats: int = 8, in_process: bool = False,
-                  reward_state: dict | None = None, training: bool = True, vec_env: str = "seats"):
+                  reward_state: dict | None = None, training: bool = True, vec_env: str = "seats",
+                  decision_interval: int = 1):
     """The VecEnv stack an algorithm reads: seats (or SuperSuit's one row per slot,
     ``vec_env="supersuit"``); CR's centering on GR in this process (one estimate over all
     copies, ``reward_state`` restores it); the global state where the algorithm needs it
     (appended to the observation for MAPPO's central critic). Training, training-time
     evaluation and ``evaluate.py`` all build it here."""
     check_vec_env(vec_env, algo, reward)
+    if vec_env == "supersuit" and decision_interval != 1:
+        raise ValueError("--decision-interval applies to the seat VecEnv: SuperSuit's decides every step")
     centered = isinstance(reward, str) and reward.lower() == "cr"
     if vec_env == "supersuit":
         from ..supersuit_vec import make_supersuit_vec_env
@@ -289,7 +292,8 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
         from ..vec_env import make_vec_env
 
         venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
-                            with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process)
+                            with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process,
+                            decision_interval=decision_interval)
     if centered:
         from ..centering import VecRewardCentering
 

@@ -49,7 +49,7 @@ from sb3_diffrew.run import (
     save_config,
     validate_loaded,
 )
-from sb3_diffrew.seats import check_n_seats, default_n_seats
+from sb3_diffrew.seats import check_decision_interval, check_n_seats, default_n_seats
 
 DEFAULT_QMIX_UPDATE_THREADS = 2  # not the machine's core count: it changes float rounding
 DEFAULT_EPISODES = 2000  # the main job's budget (docs/learning.md)
@@ -109,6 +109,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                    help="episodes between greedy evaluations (0: off)")
     p.add_argument("--eval-episodes", type=int, default=run.eval_episodes,
                    help="episodes per greedy evaluation")
+    p.add_argument("--decision-interval", type=int, default=run.decision_interval, metavar="K",
+                   help="simulation steps (0.1 s) per decision: 1 is the paper's; K > 1 takes a lane "
+                        "change in the first of K steps and the speed action in all (beyond the paper, "
+                        "docs/learning.md)")
     p.add_argument("--video-every", type=int, default=run.video_every,
                    help="episodes between 18 s greedy clips in the run's videos/ and TensorBoard (0: none)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -151,7 +155,8 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 # The config.yaml keys a --config file may set that are flags too (the flag, if given, wins).
 FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seats", "device",
-              "checkpoint_every", "eval_every", "eval_episodes", "video_every", "vec_env")
+              "checkpoint_every", "eval_every", "eval_episodes", "video_every", "decision_interval",
+              "vec_env")
 FILE_SECTIONS = ("env", "reward_config", "hyperparams")
 FILE_IGNORED = ("schedule",)  # recomputed from the rest
 
@@ -225,7 +230,9 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
         raise ValueError("--checkpoint-every, --eval-every and --video-every must be >= 0 (0: off)")
     if args.eval_every > 0 and args.eval_episodes < 1:
         raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
-    schedule = resolved_schedule(args.algo, hyperparams, env_config.episode_steps, args.n_envs)
+    check_decision_interval(args.decision_interval, env_config)
+    schedule = resolved_schedule(args.algo, hyperparams, env_config.episode_steps // args.decision_interval,
+                                 args.n_envs)
     check_display(env_config)
     if args.vec_env == "supersuit":  # one row per env slot
         if args.n_seats not in (None, env_config.n_slots):
@@ -241,7 +248,8 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
                      n_envs=args.n_envs, n_seats=n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                     video_every=args.video_every, vec_env=args.vec_env, env=env,
+                     video_every=args.video_every, decision_interval=args.decision_interval,
+                     vec_env=args.vec_env, env=env,
                      reward_config=reward_config, hyperparams=hyperparams, schedule=schedule)
 
 
@@ -299,7 +307,7 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
     if "device" in given:
         cfg.device = args.device  # where to go on training is the resuming machine's choice
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    cfg.schedule = resolved_schedule(cfg.algo, hp, cfg.env_config.episode_steps, cfg.n_envs)
+    cfg.schedule = resolved_schedule(cfg.algo, hp, cfg.decisions_per_episode, cfg.n_envs)
     return cfg, run_dir
 
 
