@@ -42,7 +42,7 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
     path = run / f"{model_name}.safetensors"
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     venv = make_algo_env(cfg.algo, hp, cfg.env_config, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
-                         decision_interval=cfg.decision_interval,
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
                          in_process=True, reward_state=load_sidecar(path).get("reward_state"),
                          training=False)
     model = load_checked_model(cfg, path, venv)

@@ -17,7 +17,7 @@ import time
 import torch
 
 from envs.highway.config import HighwayConfig
-from sb3_diffrew.qmix import QMIX
+from sb3_diffrew.algos.qmix import QMIX
 from sb3_diffrew.vec_env import make_vec_env
 
 

@@ -37,9 +37,9 @@ sys.path.insert(0, str(ROOT))
 from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
 from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
+from sb3_diffrew.algos.qmix import QMIX  # noqa: E402
+from sb3_diffrew.algos.qmix.policies import QMIXPolicy  # noqa: E402
 from sb3_diffrew.common.threads import torch_threads  # noqa: E402
-from sb3_diffrew.qmix import QMIX  # noqa: E402
-from sb3_diffrew.qmix.policies import QMIXPolicy  # noqa: E402
 from sb3_diffrew.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
 
 PIECES = {

@@ -169,7 +169,7 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
                          in_process=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False, decision_interval=cfg.decision_interval)
+                         training=False, decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
     try:
         model = load_checked_model(cfg, path, venv)
     except CheckpointError:

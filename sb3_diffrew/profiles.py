@@ -13,8 +13,8 @@ algorithm defaults. A profile sits between the dataclass defaults and what the u
   per-step zone arrival reward, and their QMIX settings with the local-Q L1 term.
 
 What looks like a bug in their code is an option too, off in both profiles: QMIX
-``zero_state`` and ``mix_padded_slots``, HighwayConfig ``full_penetration_half_agents``, and
-seats ``seat_order="position"`` (slots re-sorted by position every step).
+``zero_state`` and ``mix_empty_seats``, HighwayConfig ``full_penetration_half_agents``, and
+seats ``--seat-order position`` (re-sorted by position every step).
 """
 
 from __future__ import annotations

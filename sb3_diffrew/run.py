@@ -58,9 +58,10 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
         check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
-        from .seats import check_decision_interval
+        from .seats import check_decision_interval, check_seat_order
 
         check_decision_interval(cfg.decision_interval, cfg.env_config)
+        check_seat_order(cfg.seat_order)
         cfg.env_config, cfg.reward_cfg  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:
         raise ValueError(f"{where}: {err}") from None
@@ -115,6 +116,9 @@ class RunConfig:
     checkpoint_every: int = 50
     eval_every: int = 200
     eval_episodes: int = 20
+    seat_order: str = "stable"
+    """How seats follow the CAVs (``sb3_diffrew.seats.SEAT_ORDERS``): ``stable`` or the
+    authors' ``position`` (re-sorted every step; looks like a bug, off in every profile)."""
     decision_interval: int = 1
     """Simulation steps per decision of the learner (1: the paper's decision every 0.1 s;
     k > 1: the action's lane change in the first of k steps, its speed action in all of them,
@@ -166,6 +170,8 @@ def default_run_name(cfg: RunConfig) -> str:
 # Fields added with the profiles whose default changed what older run folders did: a
 # config.yaml without them meant these values.
 LEGACY_ENV = {"depart_speed": None}
+# QMIX hyperparameters renamed when the learner's rows became seats everywhere
+LEGACY_HP_NAMES = {"slot_id": "seat_id", "mix_padded_slots": "mix_empty_seats"}
 
 
 def upgrade_legacy(values: dict[str, Any]) -> dict[str, Any]:
@@ -174,7 +180,13 @@ def upgrade_legacy(values: dict[str, Any]) -> dict[str, Any]:
     if isinstance(env, dict):
         for key, old in LEGACY_ENV.items():
             env.setdefault(key, old)
+        if "seat_order" in env:  # a setting of the seat layer, once kept with the env's
+            values.setdefault("seat_order", env.pop("seat_order"))
     hp, copies = values.get("hyperparams"), values.get("n_envs", 1)
+    if isinstance(hp, dict):
+        for old, new in LEGACY_HP_NAMES.items():
+            if old in hp:
+                hp.setdefault(new, hp.pop(old))
     if isinstance(hp, dict) and isinstance(copies, int):
         _upgrade_schedule(values, hp, copies)
     reward = values.get("reward_config")

@@ -88,6 +88,17 @@ def check_n_seats(n_seats: int, env_config: HighwayConfig) -> None:
                          f"({env_config.n_slots})")
 
 
+SEAT_ORDERS = ("stable", "position")
+
+
+def check_seat_order(order: str) -> None:
+    """How seats follow the CAVs: ``stable``, a CAV keeps its seat while on the road;
+    ``position``, seats re-sorted by position every step as the authors' slots were (looks
+    like a bug: a recurrent agent's memory and a seat's transitions then mix vehicles)."""
+    if order not in SEAT_ORDERS:
+        raise ValueError(f"seat_order={order!r} is unknown: allowed are {SEAT_ORDERS}")
+
+
 def check_decision_interval(k: int, env_config: HighwayConfig) -> None:
     """Simulation steps per decision: a positive integer dividing the episode's steps."""
     if isinstance(k, bool) or not isinstance(k, int) or k < 1 or env_config.episode_steps % k:
@@ -114,10 +125,11 @@ class SeatedHighway:
 
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_seats: int = 8,
-                 with_state: bool = False, decision_interval: int = 1) -> None:
+                 with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable") -> None:
         check_n_seats(n_seats, env_config)
         check_decision_interval(decision_interval, env_config)
-        self.decision_interval = decision_interval
+        check_seat_order(seat_order)
+        self.decision_interval, self.seat_order = decision_interval, seat_order
         self.base = HighwayEnv(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
         self.n_seats, self.with_state = n_seats, with_state
@@ -142,7 +154,7 @@ class SeatedHighway:
         self.env.reset(seed=seed, options=options)
         self._new_episode()
         self._cooling = set()
-        self._seat_new(self.base._live_slots())
+        self._seat_new(self.base.live_slots())
         return self._output({}, {}, {}, {}, None)
 
     def step(self, actions: np.ndarray) -> SeatStep:
@@ -195,12 +207,12 @@ class SeatedHighway:
             summary = self._account.summary()
             self.env.reset()  # the traffic goes on; vehicles keep their seats
             self._new_episode()
-            live = set(base._live_slots())
+            live = set(base.live_slots())
             for k in [k for k in self._seat_of if k not in live]:  # gone in a SUMO restart
                 seat = self._seat_of.pop(k)
                 self._occupant[seat] = None
                 freed.add(seat)
-            candidates = base._live_slots()
+            candidates = base.live_slots()
         else:  # PettingZoo's order: the acting CAVs still on the road, then those that entered
             candidates = [k for k in out.acting if k in out.row_of] + \
                 [k for k in dict.fromkeys(entered) if k in out.row_of and k not in out.acting]
@@ -215,7 +227,7 @@ class SeatedHighway:
     def _seat_new(self, candidates: list[int]) -> None:
         """Give every live, unseated CAV (slots ``candidates``, in order) the lowest free seat
         (not one freed this step)."""
-        if self.base.config.seat_order == "position":
+        if self.seat_order == "position":
             self._seat_by_position(candidates)
             return
         waiting = [k for k in candidates if k not in self._seat_of]
@@ -227,7 +239,7 @@ class SeatedHighway:
 
     def _seat_by_position(self, candidates: list[int]) -> None:
         """The authors' order: the live CAVs in seats 0, 1, ... by position, every step."""
-        live = sorted(candidates, key=lambda k: self.base._x[k])[: self.n_seats]
+        live = sorted(candidates, key=self.base.slot_position)[: self.n_seats]
         self._seat_of = {k: seat for seat, k in enumerate(live)}
         self._occupant = [*live, *[None] * (self.n_seats - len(live))]
 
@@ -236,8 +248,8 @@ class SeatedHighway:
         out_obs = np.zeros((m, self.obs_dim), dtype=np.float32)
         masks = self._empty_masks.copy()
         for k, seat in self._seat_of.items():  # seated CAVs are live: their rows are current
-            out_obs[seat] = base._last_rows[k]
-            masks[seat] = base._last_masks[k]
+            out_obs[seat] = base.slot_observation(k)
+            masks[seat] = base.slot_mask(k)
         rewards = np.zeros(m, dtype=np.float32)
         for seat, r in rew.items():
             rewards[seat] = r
@@ -266,5 +278,5 @@ class SeatedHighway:
         return self.base.render()
 
 
-__all__ = ["KEEP_HOLD", "SeatStep", "SeatedHighway", "check_decision_interval", "check_n_seats",
-           "seat_state_dim"]
+__all__ = ["KEEP_HOLD", "SEAT_ORDERS", "SeatStep", "SeatedHighway", "check_decision_interval",
+           "check_n_seats", "check_seat_order", "seat_state_dim"]

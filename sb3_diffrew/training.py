@@ -235,7 +235,7 @@ def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
     copy 0 in this process (libsumo: one simulation per process, so only one)."""
     return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
                          training=training, in_process=in_process, vec_env=vec_env,
-                         decision_interval=cfg.decision_interval)
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):

@@ -38,7 +38,14 @@ from envs.highway.config import HighwayConfig
 
 from .rewards import RewardConfig
 from .rewards.wrappers import RewardError
-from .seats import SeatedHighway, SeatStep, check_decision_interval, check_n_seats, seat_state_dim
+from .seats import (
+    SeatedHighway,
+    SeatStep,
+    check_decision_interval,
+    check_n_seats,
+    check_seat_order,
+    seat_state_dim,
+)
 
 DEFAULT_SEATS = 8
 
@@ -154,13 +161,15 @@ class HighwayVecEnv(VecEnv):
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  n_seats: int = DEFAULT_SEATS, with_state: bool = False,
-                 in_process: bool = False, decision_interval: int = 1) -> None:
+                 in_process: bool = False, decision_interval: int = 1, seat_order: str = "stable") -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs={n_envs!r} must be >= 1")
         check_n_seats(n_seats, env_config)  # here, before any worker starts
         check_decision_interval(decision_interval, env_config)
+        check_seat_order(seat_order)
         args = {"env_config": env_config, "reward": reward, "reward_config": reward_config,
-                "n_seats": n_seats, "with_state": with_state, "decision_interval": decision_interval}
+                "n_seats": n_seats, "with_state": with_state, "decision_interval": decision_interval,
+                "seat_order": seat_order}
         self.n_copies, self.n_seats, self.with_state = n_envs, n_seats, with_state
         self.decision_interval = decision_interval
         # A VecEnv step is one decision: episode_steps counts decisions (the learner's steps)
@@ -368,7 +377,8 @@ class HighwayVecEnv(VecEnv):
 def make_vec_env(env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  with_state: bool = False, n_seats: int = DEFAULT_SEATS,
-                 in_process: bool = False, decision_interval: int = 1) -> HighwayVecEnv:
+                 in_process: bool = False, decision_interval: int = 1,
+                 seat_order: str = "stable") -> HighwayVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
     return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, in_process,
-                         decision_interval)
+                         decision_interval, seat_order)

@@ -9,7 +9,8 @@ import torch as th
 from matrix_game import make_vec
 from stable_baselines3.common.logger import configure
 
-from sb3_diffrew.algos.madqn import MADQN, MaskInObservation, masks_in
+from sb3_diffrew.algos.madqn import MADQN
+from sb3_diffrew.vec_stack import MaskInObservation, masks_in
 
 
 def madqn() -> MADQN:

@@ -289,7 +289,7 @@ def real_qmix_batch():
     import torch as th
 
     from envs.highway.config import HighwayConfig
-    from sb3_diffrew.qmix import QMIX
+    from sb3_diffrew.algos.qmix import QMIX
     from sb3_diffrew.vec_env import make_vec_env
 
     venv = make_vec_env(HighwayConfig(episode_steps=20, penetration=1.0), "dr", n_seats=4,
@@ -302,7 +302,7 @@ def real_qmix_batch():
 
 
 def qmix_like(model, **options):
-    from sb3_diffrew.qmix import QMIX
+    from sb3_diffrew.algos.qmix import QMIX
 
     other = QMIX("QMIXPolicy", None, dims=model.dims, seed=0, buffer_size=4, **options)
     other.policy.load_state_dict(model.policy.state_dict(), strict=False)
@@ -319,7 +319,7 @@ def test_zero_state_makes_the_mixer_ignore_the_state(real_qmix_batch):
     assert zero.loss(other_state).item() == pytest.approx(zero.loss(batch).item())
 
 
-def test_mix_padded_slots_lets_empty_slots_reach_the_mixer(real_qmix_batch):
+def test_mix_empty_seats_lets_empty_slots_reach_the_mixer(real_qmix_batch):
     import torch as th
 
     model, batch = real_qmix_batch
@@ -328,7 +328,7 @@ def test_mix_padded_slots_lets_empty_slots_reach_the_mixer(real_qmix_batch):
     noisy[~batch["active"]] = 10.0 * th.randn_like(noisy[~batch["active"]])
     changed = dict(batch, obs=noisy)
     assert model.loss(changed).item() == pytest.approx(model.loss(batch).item())
-    padded = qmix_like(model, mix_padded_slots=True)
+    padded = qmix_like(model, mix_empty_seats=True)
     assert padded.loss(changed).item() != pytest.approx(padded.loss(batch).item())
 
 
@@ -354,8 +354,8 @@ def test_position_seat_order_sorts_the_seats_by_position_every_step():
     from envs.highway.config import HighwayConfig
     from sb3_diffrew.seats import SeatedHighway
 
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=150, seat_order="position"), "dr",
-                        n_seats=8)
+    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=150), "dr", n_seats=8,
+                        seat_order="position")
     try:
         env.reset(seed=0)
         for _ in range(30):

@@ -10,8 +10,8 @@ from matrix_game import greedy_return, make_vec
 from safetensors.torch import load_file
 
 from sb3_diffrew.algos import default_hyperparams, load_model_file
+from sb3_diffrew.algos.qmix import QMIX, QMixer, QMIXPolicy
 from sb3_diffrew.persistence import UnsafeOrUnreadableModel, save_model
-from sb3_diffrew.qmix import QMIX, QMixer, QMIXPolicy
 
 K, D, S, A = 4, 6, 10, 9
 
@@ -224,7 +224,7 @@ def test_batched_layers_around_the_gru_give_the_step_by_step_q_values():
     assert th.allclose(occupied[live], reference[live], atol=1e-6) and (occupied[~live] == 0).all()
 
 
-@pytest.mark.parametrize("options", [{}, {"local_q_l1": 0.1, "slot_id": True}])
+@pytest.mark.parametrize("options", [{}, {"local_q_l1": 0.1, "seat_id": True}])
 def test_numpy_decision_step_gives_the_agent_networks_q_values_and_memory(options):
     """q_step runs the agent in NumPy on the CPU; two decisions in a row (memory carried,
     reset where a seat was empty) match the torch agent's forward."""

@@ -9,9 +9,9 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import build_model, default_hyperparams
-from sb3_diffrew.algos.madqn import MaskInObservation
 from sb3_diffrew.common.masks import active_rows
 from sb3_diffrew.vec_env import make_vec_env
+from sb3_diffrew.vec_stack import MaskInObservation
 
 CFG = HighwayConfig(penetration=1.0, warmup_steps=100)
 
@@ -110,9 +110,9 @@ def test_no_one_sample_minibatch_reaches_maskable_ppo():
     import torch as th
     from gymnasium import spaces
 
-    from sb3_diffrew.algos.mappo import ActiveSlotRolloutBuffer
+    from sb3_diffrew.algos.mappo import ActiveSeatRolloutBuffer
 
-    buf = ActiveSlotRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
+    buf = ActiveSeatRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
     for _ in range(5):  # 10 occupied samples; batches of 3 would leave a lone remainder
         buf.add(np.zeros((2, 3)), np.zeros((2, 1)), np.zeros(2), np.zeros(2, bool),
                 th.zeros(2), th.zeros(2), action_masks=np.ones((2, 9), bool))
@@ -126,9 +126,9 @@ def test_rollout_with_one_occupied_sample_gives_no_one_sample_minibatch():
     import torch as th
     from gymnasium import spaces
 
-    from sb3_diffrew.algos.mappo import ActiveSlotRolloutBuffer
+    from sb3_diffrew.algos.mappo import ActiveSeatRolloutBuffer
 
-    buf = ActiveSlotRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
+    buf = ActiveSeatRolloutBuffer(5, spaces.Box(-1, 1, (3,)), spaces.Discrete(9), n_envs=2)
     for step in range(5):
         masks = np.zeros((2, 9), bool)
         masks[1, :] = step == 3  # one occupied sample in the whole rollout

@@ -15,7 +15,6 @@ INFLOWS = ("poisson", "periodic")
 CAR_FOLLOWING = ("krauss", "idm")
 EXIT_LAYOUTS = ("by_lane", "all_lanes")
 COLLISION_ACTIONS = ("remove", "teleport", "warn")
-SEAT_ORDERS = ("stable", "position")
 MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit signed integer
 RENDER_MODES = (None, "human", "rgb_array")
 OBJECTIVES = ("left", "straight", "right")
@@ -122,11 +121,6 @@ class HighwayConfig:
     restart_every: int = 0
     """0: off. Otherwise restart SUMO (new seed, empty road, then the warm-up) every this many
     episodes, as the authors' code did every 2000."""
-    seat_order: str = "stable"
-    """How the learner's seats (``sb3_diffrew.seats``) follow the CAVs: ``stable``, a CAV keeps
-    its seat while on the road; ``position``, seats re-sorted by position every step as the
-    authors' slots were (looks like a bug: a recurrent agent's memory and a seat's
-    transitions then mix vehicles); off in every profile."""
     full_penetration_half_agents: bool = False
     """A reproduction of what looks like a bug in the authors' code, off in every profile: at
     penetration 1.0 every second CAV is driven by SUMO instead of the policy."""
@@ -193,8 +187,7 @@ class HighwayConfig:
         if self.jam_removal_speed <= 0:
             raise ValueError(f"jam_removal_speed={self.jam_removal_speed!r} must be > 0")
         for name, allowed in (("inflow", INFLOWS), ("car_following", CAR_FOLLOWING),
-                              ("exits", EXIT_LAYOUTS), ("collision_action", COLLISION_ACTIONS),
-                              ("seat_order", SEAT_ORDERS)):
+                              ("exits", EXIT_LAYOUTS), ("collision_action", COLLISION_ACTIONS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is unknown: allowed are {allowed}")
         if self.lane_change_min_gap < 0:

@@ -379,3 +379,20 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
 
     def _live_slots(self) -> list[int]:
         return list(self._live)
+
+    # --- what a vector layer reads between steps (the seats: sb3_diffrew.seats) ------------
+    def live_slots(self) -> list[int]:
+        """The slots with a CAV on the road now, in slot order."""
+        return list(self._live)
+
+    def slot_observation(self, k: int) -> np.ndarray:
+        """Slot ``k``'s current observation row (live slots only)."""
+        return self._last_rows[k]
+
+    def slot_mask(self, k: int) -> np.ndarray:
+        """Slot ``k``'s current action mask, bool (live slots only)."""
+        return self._last_masks[k]
+
+    def slot_position(self, k: int) -> float:
+        """Slot ``k``'s CAV's front-bumper position on the road, m (live slots only)."""
+        return self._x[k]

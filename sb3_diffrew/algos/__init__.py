@@ -8,12 +8,13 @@ vector step) and its rollout length and ``train_freq`` in vector steps.
 - ``mappo``: MAPPO (Yu et al.), one shared actor on each seat's observation and a centralised
   critic that also reads the global state; ``ippo``: the same with a decentralised critic
   (BenchMARL's names).
-- ``madqn``: DQN with one Q-network shared by all seats; ``qmix``: QMIX (``sb3_diffrew.qmix``).
+- ``madqn``: DQN with one Q-network shared by all seats; ``qmix``: QMIX (``sb3_diffrew.algos.qmix``).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import torch as th
@@ -84,7 +85,7 @@ def default_hyperparams(algo: str) -> dict[str, Any]:
     if algo == "qmix":  # its typed, documented keywords are the defaults
         import inspect
 
-        from ..qmix import QMIX
+        from .qmix import QMIX
 
         return {name: p.default for name, p in inspect.signature(QMIX.__init__).parameters.items()
                 if name not in _NOT_HYPERPARAMS}
@@ -245,78 +246,72 @@ def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats
             policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
             seed=seed, device=device, verbose=0)
     if algo == "qmix":
-        from ..qmix import QMIX
+        from .qmix import QMIX
 
         return QMIX("QMIXPolicy", venv, seed=seed, device=device, **hp)
     raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
 
 
-def needs_state(algo: str, hp: dict[str, Any]) -> bool:
+@dataclass(frozen=True)
+class AlgoSpec:
+    """What the rest of the toolkit needs to know about an algorithm, besides its class."""
+
+    name: str
+    family: str
+    """The model files' algorithm (both PPO variants write MAPPO files)."""
+    reads_state: bool
+    """It reads the global state (QMIX's mixer, MAPPO's central critic)."""
+    observation_extra: str | None
+    """What the vector layer appends to each seat's observation for it
+    (``sb3_diffrew.vec_stack.OBSERVATION_EXTRAS``)."""
+
+
+SPECS: dict[str, AlgoSpec] = {
+    "mappo": AlgoSpec("mappo", "mappo", reads_state=True, observation_extra="state"),
+    "ippo": AlgoSpec("ippo", "mappo", reads_state=False, observation_extra=None),
+    "madqn": AlgoSpec("madqn", "madqn", reads_state=False, observation_extra="mask"),
+    "qmix": AlgoSpec("qmix", "qmix", reads_state=True, observation_extra=None),
+}
+
+
+def spec(algo: str) -> AlgoSpec:
+    if algo not in SPECS:
+        raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
+    return SPECS[algo]
+
+
+def needs_state(algo: str, hp: dict[str, Any] | None = None) -> bool:  # noqa: ARG001
     """Whether the algorithm reads the global state (QMIX's mixer, MAPPO's central critic)."""
-    return algo in ("qmix", "mappo")
-
-
-VEC_ENVS = ("seats", "supersuit")
+    return spec(algo).reads_state
 
 
 def check_vec_env(vec_env: str, algo: str, reward) -> None:
     """ValueError where ``vec_env`` cannot carry what ``algo`` and ``reward`` read."""
-    if vec_env not in VEC_ENVS:
-        raise ValueError(f"unknown vec_env {vec_env!r}: allowed are {VEC_ENVS}")
-    if vec_env == "supersuit" and algo in ("mappo", "qmix"):
-        raise ValueError(f"--vec-env supersuit carries no global state, which {algo} reads "
-                         "(its mixer or critic): use ippo or madqn, or --vec-env seats")
-    if vec_env == "supersuit" and isinstance(reward, str) and reward.lower() == "cr":
-        raise ValueError("--vec-env supersuit cannot center CR over all copies (the seat VecEnv's "
-                         "team_rewards()): use --vec-env seats for CR")
+    from ..vec_stack import check_vec_env as check
+
+    check(vec_env, algo, reward, spec(algo).reads_state)
 
 
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
                   n_envs: int = 1, n_seats: int = 8, in_process: bool = False,
                   reward_state: dict | None = None, training: bool = True, vec_env: str = "seats",
-                  decision_interval: int = 1):
-    """The VecEnv stack an algorithm reads: seats (or SuperSuit's one row per slot,
-    ``vec_env="supersuit"``); CR's centering on GR in this process (one estimate over all
-    copies, ``reward_state`` restores it); the global state where the algorithm needs it
-    (appended to the observation for MAPPO's central critic). Training, training-time
-    evaluation and ``evaluate.py`` all build it here."""
-    check_vec_env(vec_env, algo, reward)
-    if vec_env == "supersuit" and decision_interval != 1:
-        raise ValueError("--decision-interval applies to the seat VecEnv: SuperSuit's decides every step")
-    centered = isinstance(reward, str) and reward.lower() == "cr"
-    if vec_env == "supersuit":
-        from ..supersuit_vec import make_supersuit_vec_env
+                  decision_interval: int = 1, seat_order: str = "stable"):
+    """The VecEnv stack ``algo`` reads, built by the vector layer from its spec
+    (:func:`sb3_diffrew.vec_stack.build_vec_stack`). Training, training-time evaluation and
+    ``evaluate.py`` all build it here."""
+    from ..vec_stack import build_vec_stack
 
-        venv = make_supersuit_vec_env(env_config, reward, reward_config, n_envs)
-    else:
-        from ..vec_env import make_vec_env
-
-        venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
-                            with_state=needs_state(algo, hp), n_seats=n_seats, in_process=in_process,
-                            decision_interval=decision_interval)
-    if centered:
-        from ..centering import VecRewardCentering
-
-        venv = VecRewardCentering(venv, reward_config, training=training)
-        if reward_state:
-            venv.set_reward_state(reward_state)
-    if hp.get("normalize_reward") and training:
-        from ..centering import VecReturnScaling
-
-        venv = VecReturnScaling(venv, gamma=hp["gamma"])
-    if algo == "mappo":
-        from .central_critic import StateAugmentedVecEnv
-
-        venv = StateAugmentedVecEnv(venv)
-    if algo == "madqn":
-        from .madqn import MaskInObservation
-
-        venv = MaskInObservation(venv)
-    return venv
+    s = spec(algo)
+    return build_vec_stack(env_config, reward, reward_config, reads_state=s.reads_state,
+                           observation_extra=s.observation_extra,
+                           normalize_reward=bool(hp.get("normalize_reward")), gamma=hp["gamma"],
+                           n_envs=n_envs, n_seats=n_seats, in_process=in_process,
+                           reward_state=reward_state, training=training, vec_env=vec_env,
+                           decision_interval=decision_interval, seat_order=seat_order, algo=algo)
 
 
 def family(algo: str) -> str:
-    return "mappo" if algo in PPO_NAMES else algo
+    return spec(algo).family
 
 
 def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
@@ -342,7 +337,7 @@ def algo_class(algo: str):
 
         return MADQN
     if algo == "qmix":
-        from ..qmix import QMIX
+        from .qmix import QMIX
 
         return QMIX
     raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")

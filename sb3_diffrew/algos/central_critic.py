@@ -1,17 +1,16 @@
 """A centralised critic for MAPPO: the actor sees its own observation, the critic that
 observation and the global state (Yu et al.'s MAPPO; the default MAPPO here is decentralised).
 
-The vector env appends each env copy's global state to every slot's observation; the policy
+The vector layer appends each env copy's global state to every seat's observation
+(``sb3_diffrew.vec_stack.StateAugmentedVecEnv``); the policy
 splits the input again: the actor reads the first ``actor_dim`` values, the critic all.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch as th
 from torch import nn
 
-from .appended_obs import AppendedObservation
 from .mappo import SeatPolicy
 
 
@@ -61,15 +60,3 @@ class CentralCriticPolicy(SeatPolicy):
         data = super()._get_constructor_parameters()
         data["actor_dim"] = self.actor_dim
         return data
-
-
-class StateAugmentedVecEnv(AppendedObservation):
-    """Appends each env copy's global state (``venv.global_states()``) to its seats'
-    observations, terminal observations included."""
-
-    def __init__(self, venv) -> None:
-        self.actor_dim = venv.observation_space.shape[0]
-        super().__init__(venv, venv.state_dim)
-
-    def extra(self) -> np.ndarray:
-        return np.repeat(self.venv.global_states(), self.venv.n_seats, axis=0)

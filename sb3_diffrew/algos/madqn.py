@@ -24,24 +24,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from ..common.masks import active_rows, random_legal_actions
 from ..common.numpy_mlp import numpy_layers, run_mlp
-from .appended_obs import AppendedObservation
-
-
-class MaskInObservation(AppendedObservation):
-    """Appends each seat's action mask (0/1) to its observation, terminal ones included (a
-    done seat's mask is the one the env gives after the step: the same vehicle's at the time
-    limit, where seats are kept and the target bootstraps)."""
-
-    def __init__(self, venv) -> None:
-        super().__init__(venv, int(venv.action_space.n))
-
-    def extra(self) -> np.ndarray:
-        return self.venv.action_masks()
-
-
-def masks_in(obs: np.ndarray, n_actions: int) -> np.ndarray:
-    """The action masks carried at the end of observations from :class:`MaskInObservation`."""
-    return np.asarray(obs)[..., -n_actions:] > 0.5
+from ..vec_stack import masks_in
 
 
 class ObservationPart(BaseFeaturesExtractor):

@@ -28,7 +28,7 @@ from ..common.numpy_mlp import apply_linear, linear_view, numpy_layers, run_mlp
 MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
 
 
-class ActiveSlotRolloutBuffer(MaskableRolloutBuffer):
+class ActiveSeatRolloutBuffer(MaskableRolloutBuffer):
     """MaskableRolloutBuffer whose minibatches hold only occupied-slot samples."""
 
     active_share: float = float("nan")
@@ -205,7 +205,7 @@ class MAPPO(MaskablePPO):
         ``lr_decay_episodes``: the same for the learning rate (0: constant, the paper's)."""
         if (ent_coef_decay_episodes or lr_decay_episodes) and not episode_seat_steps:
             raise ValueError("ent_coef_decay_episodes and lr_decay_episodes need episode_seat_steps")
-        kwargs.setdefault("rollout_buffer_class", ActiveSlotRolloutBuffer)
+        kwargs.setdefault("rollout_buffer_class", ActiveSeatRolloutBuffer)
         self.pipeline_rollouts = pipeline_rollouts
         self.ent_coef_decay_episodes, self.episode_seat_steps = ent_coef_decay_episodes, episode_seat_steps
         self.lr_decay_episodes = lr_decay_episodes

@@ -26,7 +26,6 @@ from envs.highway.config import HighwayConfig
 from envs.highway.sumo_backend import check_display
 from sb3_diffrew.algos import (
     ALGO_NAMES,
-    VEC_ENVS,
     check_hyperparams,
     check_vec_env,
     default_hyperparams,
@@ -49,7 +48,8 @@ from sb3_diffrew.run import (
     save_config,
     validate_loaded,
 )
-from sb3_diffrew.seats import check_decision_interval, check_n_seats, default_n_seats
+from sb3_diffrew.seats import SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
+from sb3_diffrew.vec_stack import VEC_ENVS
 
 DEFAULT_QMIX_UPDATE_THREADS = 2  # not the machine's core count: it changes float rounding
 DEFAULT_EPISODES = 2000  # the main job's budget (docs/learning.md)
@@ -109,6 +109,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                    help="episodes between greedy evaluations (0: off)")
     p.add_argument("--eval-episodes", type=int, default=run.eval_episodes,
                    help="episodes per greedy evaluation")
+    p.add_argument("--seat-order", choices=SEAT_ORDERS, default=run.seat_order,
+                   help="how seats follow the CAVs: stable, or the authors' position (re-sorted by "
+                        "position every step; looks like a bug, off in every profile)")
     p.add_argument("--decision-interval", type=int, default=run.decision_interval, metavar="K",
                    help="simulation steps (0.1 s) per decision: 1 is the paper's; K > 1 takes a lane "
                         "change in the first of K steps and the speed action in all (beyond the paper, "
@@ -156,7 +159,7 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 # The config.yaml keys a --config file may set that are flags too (the flag, if given, wins).
 FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seats", "device",
               "checkpoint_every", "eval_every", "eval_episodes", "video_every", "decision_interval",
-              "vec_env")
+              "seat_order", "vec_env")
 FILE_SECTIONS = ("env", "reward_config", "hyperparams")
 FILE_IGNORED = ("schedule",)  # recomputed from the rest
 
@@ -249,6 +252,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                      video_every=args.video_every, decision_interval=args.decision_interval,
+                     seat_order=args.seat_order,
                      vec_env=args.vec_env, env=env,
                      reward_config=reward_config, hyperparams=hyperparams, schedule=schedule)
 

@@ -4,7 +4,7 @@ On SB3's ``BaseAlgorithm``: SB3's logger, seeding, device, callbacks and progres
 the authors' implementation, seats are stable (a seat keeps its vehicle), empty seats are
 masked out of the mixer in both the chosen-action and the target paths, and the mixer sees the
 real global state (with seat occupancy); their choices are options (``zero_state``,
-``mix_padded_slots``, ``local_q_l1``).
+``mix_empty_seats``, ``local_q_l1``).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 
-from ..common.masks import random_legal_actions
-from ..common.threads import torch_threads
+from ...common.masks import random_legal_actions
+from ...common.threads import torch_threads
 from .buffer import EpisodeBuffer, EpisodeRecorder
 from .policies import QMIXPolicy, QMIXState
 
@@ -52,13 +52,13 @@ class QMIX(BaseAlgorithm):
     :param rmsprop_eps: RMSprop epsilon (1e-5)
     :param td_lambda: 0 for one-step targets (paper), e.g. 0.6 for TD(lambda) (pymarl2)
     :param double_q: arg-max over available actions with the live network
-    :param slot_id: add a one-hot seat id to the agent input
+    :param seat_id: add a one-hot seat id to the agent input
     :param updates_per_episode: learner updates per finished episode
     :param local_q_l1: weight of the authors' L1 term on a second "local Q" head added to the
         agent's Q-values (their code: 0.1); 0 builds no such head
     :param zero_state: feed the mixer an all-zero state, as the authors' code did (looks like
         a bug: the mixer then ignores the state); off in every profile
-    :param mix_padded_slots: let empty seats' Q-values into the mixer, as the authors' code
+    :param mix_empty_seats: let empty seats' Q-values into the mixer, as the authors' code
         did (looks like a bug); off in every profile
     :param update_threads: torch intra-op threads during an update, set back after it (the
         env copies wait out QMIX's updates, so a second core is free: 2 threads make updates
@@ -85,9 +85,9 @@ class QMIX(BaseAlgorithm):
                  epsilon_anneal_episodes: int = 500, hidden_dim: int = 64,
                  mixer_embed_dim: int = 32, hypernet_dim: int = 64, grad_clip: float = 10.0,
                  optimizer: str = "rmsprop", rmsprop_alpha: float = 0.99, rmsprop_eps: float = 1e-5,
-                 td_lambda: float = 0.0, double_q: bool = True, slot_id: bool = False,
+                 td_lambda: float = 0.0, double_q: bool = True, seat_id: bool = False,
                  updates_per_episode: int = 1, local_q_l1: float = 0.0, zero_state: bool = False,
-                 mix_padded_slots: bool = False, update_threads: int | None = None,
+                 mix_empty_seats: bool = False, update_threads: int | None = None,
                  dims: dict[str, int] | None = None,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None,
                  verbose: int = 0, seed: int | None = None, device: th.device | str = "auto",
@@ -111,9 +111,9 @@ class QMIX(BaseAlgorithm):
         self.hidden_dim, self.mixer_embed_dim, self.hypernet_dim = hidden_dim, mixer_embed_dim, hypernet_dim
         self.grad_clip, self.optimizer = grad_clip, optimizer
         self.rmsprop_alpha, self.rmsprop_eps = rmsprop_alpha, rmsprop_eps
-        self.td_lambda, self.double_q, self.slot_id = td_lambda, double_q, slot_id
+        self.td_lambda, self.double_q, self.seat_id = td_lambda, double_q, seat_id
         self.updates_per_episode, self.local_q_l1 = updates_per_episode, local_q_l1
-        self.zero_state, self.mix_padded_slots = zero_state, mix_padded_slots
+        self.zero_state, self.mix_empty_seats = zero_state, mix_empty_seats
         if update_threads is not None and (isinstance(update_threads, bool)
                                            or not isinstance(update_threads, int) or update_threads < 1):
             raise ValueError(f"update_threads={update_threads!r} must be an integer >= 1 or None")
@@ -147,7 +147,7 @@ class QMIX(BaseAlgorithm):
         self.policy = self.policy_class(
             self.observation_space, self.action_space, self.lr_schedule, n_agents=d["n_seats"],
             state_dim=d["state_dim"], hidden_dim=self.hidden_dim, mixer_embed_dim=self.mixer_embed_dim,
-            hypernet_dim=self.hypernet_dim, slot_id=self.slot_id, local_head=self.local_q_l1 > 0,
+            hypernet_dim=self.hypernet_dim, seat_id=self.seat_id, local_head=self.local_q_l1 > 0,
             **optim, **self.policy_kwargs).to(self.device)
         self.replay_buffer = EpisodeBuffer(self.buffer_size, d["episode_steps"], d["n_seats"],
                                            d["obs_dim"], d["state_dim"], d["n_actions"])
@@ -229,10 +229,10 @@ class QMIX(BaseAlgorithm):
         active = batch["active"].float()
         # Options reproducing what look like bugs of the authors' code (off by default):
         # padded seats' Q-values inside the mixer, and an all-zero state.
-        mixed = th.ones_like(active) if self.mix_padded_slots else active
+        mixed = th.ones_like(active) if self.mix_empty_seats else active
         state = th.zeros_like(batch["state"]) if self.zero_state else batch["state"]
         hiddens: list = []
-        occupied_only = not self.mix_padded_slots  # empty seats' Q-values never count
+        occupied_only = not self.mix_empty_seats  # empty seats' Q-values never count
         q_live = policy.q_sequences(policy.agent, batch, hiddens if self.local_q_l1 > 0 else None,
                                     occupied_only)
         chosen = th.gather(q_live[:, :-1], 3, batch["actions"].unsqueeze(-1)).squeeze(-1)

@@ -14,7 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from ..common.numpy_mlp import linear_view, run_mlp
+from ...common.numpy_mlp import linear_view, run_mlp
 
 # (GRU memory (copies * seats, hidden): NumPy on the CPU, a tensor elsewhere; last action
 # (copies, seats); last occupied (copies, seats))
@@ -120,7 +120,7 @@ class QMIXPolicy(BasePolicy):
     """The agent network and the mixer (learned together by one optimiser) and their targets.
 
     A seat's observation is its vehicle's; the agent also gets its own last action (one-hot,
-    zero after an empty decision) and, with ``slot_id``, a one-hot seat id. The GRU memory of a
+    zero after an empty decision) and, with ``seat_id``, a one-hot seat id. The GRU memory of a
     seat is kept only while the same vehicle holds it without a break.
 
     :param observation_space: one seat's observation space
@@ -131,7 +131,7 @@ class QMIXPolicy(BasePolicy):
     :param hidden_dim: GRU hidden size of the agent network
     :param mixer_embed_dim: mixer embedding size
     :param hypernet_dim: hypernetwork hidden size
-    :param slot_id: add a one-hot seat id to the agent input
+    :param seat_id: add a one-hot seat id to the agent input
     :param local_head: build the authors' second "local Q" head
     :param optimizer_class: optimiser of the agent and mixer parameters
     :param optimizer_kwargs: its keyword arguments besides the learning rate
@@ -139,14 +139,14 @@ class QMIXPolicy(BasePolicy):
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Discrete,
                  lr_schedule: Schedule, n_agents: int, state_dim: int, hidden_dim: int = 64,
-                 mixer_embed_dim: int = 32, hypernet_dim: int = 64, slot_id: bool = False,
+                 mixer_embed_dim: int = 32, hypernet_dim: int = 64, seat_id: bool = False,
                  local_head: bool = False, optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
                  optimizer_kwargs: dict[str, Any] | None = None) -> None:
         super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
                          optimizer_kwargs=optimizer_kwargs)
         self.n_agents, self.n_actions = n_agents, int(action_space.n)
-        self.obs_dim, self.hidden_dim, self.slot_id = int(observation_space.shape[0]), hidden_dim, slot_id
-        input_dim = self.obs_dim + self.n_actions + (n_agents if slot_id else 0)
+        self.obs_dim, self.hidden_dim, self.seat_id = int(observation_space.shape[0]), hidden_dim, seat_id
+        input_dim = self.obs_dim + self.n_actions + (n_agents if seat_id else 0)
         self.agent = RNNAgent(input_dim, self.n_actions, hidden_dim, local_head=local_head)
         self.mixer = QMixer(n_agents, state_dim, mixer_embed_dim, hypernet_dim)
         self.target_agent = copy.deepcopy(self.agent)
@@ -165,7 +165,7 @@ class QMIXPolicy(BasePolicy):
         """obs (..., K, D), last_action (..., K) ints, last_active (..., K) bools."""
         onehot = F.one_hot(last_action.clamp(min=0), self.n_actions).float() * last_active.unsqueeze(-1)
         parts = [obs, onehot]
-        if self.slot_id:
+        if self.seat_id:
             parts.append(th.eye(self.n_agents, device=obs.device).expand(*obs.shape[:-1], self.n_agents))
         return th.cat(parts, dim=-1)
 
@@ -231,7 +231,7 @@ class QMIXPolicy(BasePolicy):
         agent, n = self.agent, obs.shape[0] * obs.shape[1]
         onehot = np.eye(self.n_actions, dtype=np.float32)[np.maximum(last_action, 0)]
         parts = [obs, onehot * last_active[..., None]]  # agent_inputs, in NumPy
-        if self.slot_id:
+        if self.seat_id:
             ids = np.eye(self.n_agents, dtype=np.float32)
             parts.append(np.broadcast_to(ids, (*obs.shape[:2], self.n_agents)))
         x = run_mlp([linear_view(agent.fc1), "ReLU"], np.concatenate(parts, axis=-1).reshape(n, -1))

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from ..common.masks import active_rows
+from ...common.masks import active_rows
 
 
 class EpisodeBuffer:
