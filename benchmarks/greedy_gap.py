@@ -41,12 +41,12 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
     cfg = load_config(run)
     path = run / f"{model_name}.safetensors"
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.env_config, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
+    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
                          decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         in_process=True, reward_state=load_sidecar(path).get("reward_state"),
+                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
                          training=False)
     model = load_checked_model(cfg, path, venv)
-    n_lanes = cfg.env_config.n_lanes
+    n_lanes = cfg.scenario.n_lanes
     rows: dict[str, list] = {"p_toward": [], "p_hold": [], "argmax_toward": [], "x": []}
     venv.seed(seed)
     obs = venv.reset()

@@ -42,7 +42,7 @@ def main() -> None:
     torch.set_num_threads(1)  # as train.py's default
     cfg = HighwayConfig()
     # copy 0 in this process, as train.py runs it
-    venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True, in_process=True)
+    venv = make_vec_env(cfg, "dr", n_envs=args.n_envs, with_state=True, env_in_learner=True)
     model = TimedQMIX("QMIXPolicy", venv, seed=0, device=args.device, update_threads=args.update_threads)
     start = time.perf_counter()
     model.learn(total_timesteps=args.episodes * cfg.episode_steps * venv.n_seats)

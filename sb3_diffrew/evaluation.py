@@ -159,16 +159,16 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     check_no_symlinks(run_dir)  # its eval/ is written: never through a planted link
     cfg = load_config(run_dir)
     validate_loaded(cfg, run_dir)
-    env_cfg = cfg.env_config if profile is None else \
-        profile_env(profile, penetration=cfg.env_config.penetration)
+    env_cfg = cfg.scenario if profile is None else \
+        profile_env(profile, penetration=cfg.scenario.penetration)
     env_cfg = env_cfg.replace(**(env_overrides or {}))
     if gui:
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
     elif recordings:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
-                         in_process=True, reward_state=load_sidecar(path).get("reward_state"),
+    venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
+                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
                          training=False, decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
     try:
         model = load_checked_model(cfg, path, venv)
@@ -227,7 +227,7 @@ def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, epi
     if policy.startswith("sumo"):  # sumo: the learned CAVs' task; sumo_own_route: SUMO's own
         env_cfg = env_cfg.replace(cav_control="sumo",
                                   sumo_task="own_route" if policy == "sumo_own_route" else "same")
-    venv = make_vec_env(env_cfg, "dr", n_seats=env_cfg.n_slots, in_process=True)
+    venv = make_vec_env(env_cfg, "dr", n_seats=env_cfg.n_slots, env_in_learner=True)
     agent = RandomLegalPolicy(seed) if policy == "random" else KeepPolicy()
     results = run_trials(agent, venv, trials, episodes, seed, desc=f"reference {policy}",
                          show_progress=show_progress)

@@ -47,9 +47,9 @@ def stock_model(run: Path, model_name: str = "best"):
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.env_config, cfg.reward, cfg.reward_cfg, 1, cfg.n_seats,
+    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
                          decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         in_process=True, reward_state=load_sidecar(path).get("reward_state"),
+                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
                          training=False)
     try:
         ours = load_checked_model(cfg, path, venv)

@@ -43,7 +43,7 @@ def group_runs(paths: list[Path]) -> dict[tuple[str, float], dict[str, list[pd.S
     for path in paths:
         run_dir = find_run_dir(path)
         cfg = load_config(run_dir)
-        groups[(cfg.algo, cfg.env_config.penetration)][cfg.reward].append(read_curve(run_dir))
+        groups[(cfg.algo, cfg.scenario.penetration)][cfg.reward].append(read_curve(run_dir))
     return groups
 
 

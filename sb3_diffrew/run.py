@@ -60,9 +60,9 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
         from .seats import check_decision_interval, check_seat_order
 
-        check_decision_interval(cfg.decision_interval, cfg.env_config)
+        check_decision_interval(cfg.decision_interval, cfg.scenario)
         check_seat_order(cfg.seat_order)
-        cfg.env_config, cfg.reward_cfg  # noqa: B018 - their constructors validate every field
+        cfg.scenario, cfg.reward_settings  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:
         raise ValueError(f"{where}: {err}") from None
     for name in ("episodes", "n_envs", "n_seats"):
@@ -136,16 +136,18 @@ class RunConfig:
     written for the reader, recomputed from the above whenever the run starts or resumes."""
 
     @property
-    def env_config(self) -> HighwayConfig:
+    def scenario(self) -> HighwayConfig:
+        """``env`` (config.yaml's fields of the scenario) as the validated HighwayConfig."""
         return HighwayConfig.from_dict(self.env)
 
     @property
     def decisions_per_episode(self) -> int:
         """The learner's steps per episode (what the schedules count)."""
-        return self.env_config.episode_steps // self.decision_interval
+        return self.scenario.episode_steps // self.decision_interval
 
     @property
-    def reward_cfg(self) -> RewardConfig:
+    def reward_settings(self) -> RewardConfig:
+        """``reward_config`` (config.yaml's reward fields) as the validated RewardConfig."""
         return RewardConfig.from_dict(self.reward_config)
 
     def to_dict(self) -> dict[str, Any]:
@@ -296,7 +298,7 @@ def eval_setting(mode: str, profile: str, penetration: float, flow_per_lane: flo
 def own_eval_dir(run_dir: Path, cfg: RunConfig) -> Path:
     """Where the evaluation of the run's own setting (greedy, its profile, penetration and
     density) lives: what the report and the sweep read; side evaluations live beside it."""
-    env = cfg.env_config
+    env = cfg.scenario
     return Path(run_dir) / EVAL_DIR / eval_setting("greedy", cfg.profile, env.penetration, env.flow_per_lane)
 
 

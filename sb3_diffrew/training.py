@@ -16,6 +16,7 @@ from .algos import build_model, default_hyperparams, load_model_file, make_algo_
 from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, VideoRecorder
 from .centering import VecReturnScaling, VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
+from .resources import Resources
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
 
 EVAL_SEED_OFFSET = 10_000
@@ -44,28 +45,26 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
 
 
 def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progress: bool = True,
-          save_replay: bool = False, env_in_learner: bool = True,
-          update_threads: int | None = None) -> Path:
+          save_replay: bool = False, resources: Resources | None = None) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path.
 
     ``resume``: True continues from the newest readable checkpoint (an unreadable one is
     skipped with a warning), a path continues from that checkpoint. Whatever fails after the
     env's workers started, they are closed; a failure inside ``learn()`` first writes a
-    checkpoint. ``env_in_learner``: env copy 0 steps in this process while the workers step
-    the others (faster on few cores: benchmarks/train_timeline.py); False: every copy in a worker.
-    ``update_threads``: QMIX's torch threads during its updates (None: the process's)."""
-    if update_threads is not None and cfg.algo != "qmix":
-        raise ValueError(f"update_threads applies to QMIX's updates only, not {cfg.algo}'s")
+    checkpoint. ``resources``: threads and where the env copies run (:class:`Resources`; its
+    defaults for ``cfg.algo`` when None), applied here and nowhere else."""
+    resources = resources or Resources.resolve(cfg.algo)
+    resources.apply()
     run_dir = Path(run_dir)
-    env_cfg = cfg.env_config
+    env_cfg = cfg.scenario
     device = resolve_device(cfg.device)
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     decisions = cfg.decisions_per_episode
     cfg.schedule = resolved_schedule(cfg.algo, hp, decisions, cfg.n_envs)
     steps_per_episode = decisions * cfg.n_seats
     # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
-    in_process = env_in_learner and cfg.vec_env == "seats"
-    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, in_process=in_process, vec_env=cfg.vec_env)
+    env_in_learner = resources.env_in_learner and cfg.vec_env == "seats"
+    venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, env_in_learner=env_in_learner, vec_env=cfg.vec_env)
     eval_venv = model = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
@@ -87,8 +86,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             save_config(run_dir, cfg)
             model = build_model(cfg.algo, venv, hp, decisions, cfg.n_seats,
                                 cfg.seed, device)
-        if update_threads is not None:
-            model.update_threads = update_threads  # a setting of the command (command.txt)
+        resources.apply(model)  # a setting of the command (command.txt), not of the run
         tb_dir = run_dir / "tb"
         tb_dir.mkdir(parents=True, exist_ok=True)
         purge = start_episode + 1 if resume else None  # events after the checkpoint come again
@@ -230,16 +228,16 @@ def trim_progress(run_dir: Path, episodes: int) -> None:
 
 
 def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
-                      training: bool = True, in_process: bool = False, vec_env: str = "seats"):
-    """The run's VecEnv as the algorithm reads it: worker processes, and with ``in_process``
+                      training: bool = True, env_in_learner: bool = False, vec_env: str = "seats"):
+    """The run's VecEnv as the algorithm reads it: worker processes, and with ``env_in_learner``
     copy 0 in this process (libsumo: one simulation per process, so only one)."""
-    return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_cfg, n_envs, cfg.n_seats,
-                         training=training, in_process=in_process, vec_env=vec_env,
+    return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_settings, n_envs, cfg.n_seats,
+                         training=training, env_in_learner=env_in_learner, vec_env=vec_env,
                          decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):
-    env_cfg = cfg.env_config.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
+    env_cfg = cfg.scenario.replace(sumo_seed=cfg.seed + EVAL_SEED_OFFSET)
     if cfg.video_every > 0:  # frames are drawn only when a clip asks for them
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     venv = make_training_env(cfg, hp, env_cfg, 1, training=False)

@@ -4,7 +4,7 @@ SB3 sees ``n_envs * n_seats`` sub-environments: copy c's seat s is index ``c * n
 (see :mod:`sb3_diffrew.seats` for what a seat is). Each copy runs in its own worker process
 (libsumo allows one simulation per process) and sends, each step, one message of a few small
 arrays over a pipe; the learner builds SB3's per-sub-env ``infos`` only where something
-happened (a done seat, an episode's end). ``in_process=True`` runs copy 0 in this process
+happened (a done seat, an episode's end). ``env_in_learner=True`` runs copy 0 in this process
 (training: it steps while the workers step theirs; evaluation and notebooks: the only copy).
 
 Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
@@ -161,7 +161,8 @@ class HighwayVecEnv(VecEnv):
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  n_seats: int = DEFAULT_SEATS, with_state: bool = False,
-                 in_process: bool = False, decision_interval: int = 1, seat_order: str = "stable") -> None:
+                 env_in_learner: bool = False, decision_interval: int = 1,
+                 seat_order: str = "stable") -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs={n_envs!r} must be >= 1")
         check_n_seats(n_seats, env_config)  # here, before any worker starts
@@ -181,15 +182,15 @@ class HighwayVecEnv(VecEnv):
         self._render_mode = env_config.render_mode
         super().__init__(n_envs * n_seats, obs_space, spaces.Discrete(9))
         self.copies: list[Any] = []
-        if n_envs > int(in_process):
+        if n_envs > int(env_in_learner):
             # fork: the learner holds no SUMO yet, and a forked worker starts in milliseconds.
             # gc.freeze(): the workers' garbage collector then leaves the inherited objects
             # alone, so their pages stay shared with the learner (copy-on-write) instead of
             # being copied into every worker (Python's documented use of freeze before fork).
             gc.freeze()
             ctx = mp.get_context("fork")
-            self.copies = [_RemoteCopy(ctx, args) for _ in range(n_envs - int(in_process))]
-        if in_process:  # copy 0 here (its SUMO starts at the first reset, after the forks)
+            self.copies = [_RemoteCopy(ctx, args) for _ in range(n_envs - int(env_in_learner))]
+        if env_in_learner:  # copy 0 here (its SUMO starts at the first reset, after the forks)
             self.copies.insert(0, _LocalCopy(args))
         # The workers get their messages first, so they step while this process steps its copy.
         self._send_order = sorted(range(n_envs), key=lambda c: isinstance(self.copies[c], _LocalCopy))
@@ -377,8 +378,8 @@ class HighwayVecEnv(VecEnv):
 def make_vec_env(env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  with_state: bool = False, n_seats: int = DEFAULT_SEATS,
-                 in_process: bool = False, decision_interval: int = 1,
+                 env_in_learner: bool = False, decision_interval: int = 1,
                  seat_order: str = "stable") -> HighwayVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
-    return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, in_process,
+    return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, env_in_learner,
                          decision_interval, seat_order)

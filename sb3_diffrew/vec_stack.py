@@ -90,7 +90,7 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
 
 def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, observation_extra: str | None,
                     normalize_reward: bool = False, gamma: float = 0.99, n_envs: int = 1, n_seats: int = 8,
-                    in_process: bool = False, reward_state: dict | None = None, training: bool = True,
+                    env_in_learner: bool = False, reward_state: dict | None = None, training: bool = True,
                     vec_env: str = "seats", decision_interval: int = 1, seat_order: str = "stable",
                     algo: str = "") -> Any:
     """The stack (module docstring). ``reads_state``: the seats also compute the global state;
@@ -110,7 +110,7 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
         from .vec_env import make_vec_env
 
         venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
-                            with_state=reads_state, n_seats=n_seats, in_process=in_process,
+                            with_state=reads_state, n_seats=n_seats, env_in_learner=env_in_learner,
                             decision_interval=decision_interval, seat_order=seat_order)
     if centered:
         from .centering import VecRewardCentering

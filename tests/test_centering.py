@@ -171,7 +171,7 @@ def test_episode_ends_travel_as_data_and_the_centering_never_mutates_the_envs_su
     from sb3_diffrew.vec_env import make_vec_env
 
     base = make_vec_env(HighwayConfig(penetration=1.0, episode_steps=10), "gr", RewardConfig(), n_envs=1,
-                        n_seats=8, in_process=True)
+                        n_seats=8, env_in_learner=True)
     venv = VecRewardCentering(Probe(base), RewardConfig())
     rng = np.random.default_rng(0)
     venv.seed(0)

@@ -14,7 +14,7 @@ from sb3_diffrew.algos import default_hyperparams, make_algo_env
 def observations(algo: str, steps: int = 60):
     """Real observations and masks of the highway, as the algorithm's VecEnv gives them."""
     venv = make_algo_env(algo, default_hyperparams(algo), HighwayConfig(penetration=1.0), "dr", None,
-                         n_envs=1, n_seats=8, in_process=True, training=False)
+                         n_envs=1, n_seats=8, env_in_learner=True, training=False)
     rng = np.random.default_rng(0)
     venv.seed(0)
     obs, out = venv.reset(), []

@@ -278,8 +278,9 @@ def test_a_run_folder_from_before_the_profiles_reads_as_what_it_ran(tmp_path):
            "reward_config": {"dr_high_speed": 0.8}}
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
     cfg = load_config(tmp_path)
-    assert cfg.profile == "paper" and cfg.env_config.depart_speed is None  # SUMO's "max"
-    assert cfg.reward_cfg.dr_keep_speed == pytest.approx(20.0) and cfg.reward_cfg.dr_keep_speed_on == "prev"
+    assert cfg.profile == "paper" and cfg.scenario.depart_speed is None  # SUMO's "max"
+    settings = cfg.reward_settings
+    assert settings.dr_keep_speed == pytest.approx(20.0) and settings.dr_keep_speed_on == "prev"
 
 
 # --- QMIX options of the authors' code ----------------------------------------------------
@@ -293,7 +294,7 @@ def real_qmix_batch():
     from sb3_diffrew.vec_env import make_vec_env
 
     venv = make_vec_env(HighwayConfig(episode_steps=20, penetration=1.0), "dr", n_seats=4,
-                        with_state=True, in_process=True)
+                        with_state=True, env_in_learner=True)
     model = QMIX("QMIXPolicy", venv, seed=0, batch_size=2, learning_starts_episodes=100, buffer_size=4)
     model.learn(total_timesteps=3 * 20 * 4)
     sample = model.replay_buffer.sample(2)

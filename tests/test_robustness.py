@@ -313,7 +313,11 @@ def test_flags_that_cannot_change_a_resumed_run_exit_2(tmp_path, capsys):
 def test_qmix_update_threads_default_does_not_depend_on_the_machine(monkeypatch):
     """The thread count changes float rounding: a default taken from the core count would give
     the same command another run on another machine."""
+    from sb3_diffrew.resources import Resources
+
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
-    assert train.resolve_update_threads(None, "qmix") == 2
-    assert train.resolve_update_threads(None, "ippo") is None
-    assert train.resolve_update_threads(1, "qmix") == 1
+    assert Resources.resolve("qmix").update_threads == 2
+    assert Resources.resolve("ippo").update_threads is None
+    assert Resources.resolve("qmix", update_threads=1).update_threads == 1
+    with pytest.raises(ValueError, match="QMIX's updates only"):
+        Resources.resolve("ippo", update_threads=2)

@@ -33,7 +33,7 @@ def test_the_models_built_for_one_and_four_copies_update_on_the_same_env_steps()
     for algo in ("ippo", "madqn"):
         hp = default_hyperparams(algo)
         for copies in (1, 4):
-            venv = make_algo_env(algo, hp, cfg, "dr", None, n_envs=copies, n_seats=8, in_process=True)
+            venv = make_algo_env(algo, hp, cfg, "dr", None, n_envs=copies, n_seats=8, env_in_learner=True)
             try:
                 model = build_model(algo, venv, hp, cfg.episode_steps, 8, seed=0, device="cpu")
             finally:
@@ -88,7 +88,7 @@ def test_madqn_and_qmix_explore_on_one_episodic_schedule():
     expected = {k: max(0.05, 0.998 ** k) for k in (0, 1, 500, 1496, 3000)}
     for algo in ("madqn", "qmix"):
         hp = default_hyperparams(algo)
-        venv = make_algo_env(algo, hp, cfg, "dr", None, n_envs=2, n_seats=8, in_process=True)
+        venv = make_algo_env(algo, hp, cfg, "dr", None, n_envs=2, n_seats=8, env_in_learner=True)
         try:
             model = build_model(algo, venv, hp, cfg.episode_steps, 8, seed=0, device="cpu")
         finally:

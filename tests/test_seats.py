@@ -218,7 +218,7 @@ def test_reordered_rollout_loop_stores_what_sb3_contribs_loop_stores():
     buffers = []
     for loop in (MAPPO.collect_rollouts, MaskablePPO.collect_rollouts):
         env = make_vec_env(HighwayConfig(penetration=0.5, episode_steps=15), "dr", n_envs=1,
-                           n_seats=4, in_process=True)
+                           n_seats=4, env_in_learner=True)
         try:
             model = MAPPO("MlpPolicy", env, n_steps=40, batch_size=16, seed=3, device="cpu")
             model.policy.refresh_numpy_nets = lambda: None  # the torch forward, as sb3-contrib's
@@ -270,7 +270,7 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
     buffers = []
     for pipelined in (True, False):
         env = make_algo_env("ippo", hp, HighwayConfig(penetration=0.5, episode_steps=45), "cr",
-                            None, n_envs=4, n_seats=8, in_process=True)
+                            None, n_envs=4, n_seats=8, env_in_learner=True)
         try:
             assert pipeline_groups(env) == [[1, 2], [3, 0]]  # the workers first, copy 0 here
             model = build_model("ippo", env, hp, 45, 8, seed=3, device="cpu")
@@ -312,7 +312,7 @@ def test_a_callback_stopping_a_pipelined_rollout_leaves_no_step_in_flight():
 
     hp = {**DEFAULTS["ippo"], "episodes_per_update": 9, "batch_size": 16}
     env = make_algo_env("ippo", hp, HighwayConfig(penetration=0.5, episode_steps=15), "dr",
-                        None, n_envs=3, n_seats=4, in_process=True)
+                        None, n_envs=3, n_seats=4, env_in_learner=True)
     try:
         model = build_model("ippo", env, hp, 15, 4, seed=0, device="cpu")
         model.learn(10_000, callback=StopTrainingOnMaxEpisodes(max_episodes=2))
@@ -337,7 +337,7 @@ def test_rollouts_pipeline_only_through_wrappers_that_keep_the_observations():
     for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", False), ("ippo", 2, "cr", True),
                                             ("ippo", 1, "dr", False)):
         env = make_algo_env(algo, DEFAULTS[algo], cfg, reward, None, n_envs=n_envs, n_seats=4,
-                            in_process=True)
+                            env_in_learner=True)
         try:
             assert (pipeline_groups(env) is not None) == pipelined, (algo, n_envs, reward)
         finally:

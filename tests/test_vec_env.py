@@ -184,8 +184,8 @@ def test_a_seat_step_crosses_the_pipe_unchanged():
 
 def test_copy_zero_in_this_process_simulates_what_a_worker_does():
     # train.py steps copy 0 in the learner process by default: same seed, same run.
-    def rollout(in_process: bool):
-        env = make_vec_env(CFG, "dr", n_envs=2, in_process=in_process)
+    def rollout(env_in_learner: bool):
+        env = make_vec_env(CFG, "dr", n_envs=2, env_in_learner=env_in_learner)
         env.seed(3)
         out = [env.reset()]
         try:
@@ -202,19 +202,19 @@ def test_copy_zero_in_this_process_simulates_what_a_worker_does():
     assert all(np.array_equal(a, b) for a, b in zip(here, workers))
 
 
-@pytest.mark.parametrize("in_process", [True, False])
-def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse(in_process):
+@pytest.mark.parametrize("env_in_learner", [True, False])
+def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse(env_in_learner):
     """MAPPO's pipelined rollouts send and receive groups of copies; step_wait still returns
     every copy's step, the same as stepping all copies at once. Sending a copy that is still
     stepping, or receiving its next step before step_wait returned the last, is refused."""
     def rollout(grouped: bool):
-        env = make_vec_env(CFG, "dr", n_envs=3, in_process=in_process)
+        env = make_vec_env(CFG, "dr", n_envs=3, env_in_learner=env_in_learner)
         env.seed(5)
         out = [env.reset()]
         try:
             groups = env.copy_groups()
             # the workers, then copy 0 in this process; all in workers: two halves
-            assert groups == ([[1, 2], [0]] if in_process else [[0, 1], [2]])
+            assert groups == ([[1, 2], [0]] if env_in_learner else [[0, 1], [2]])
             for t in range(30):
                 masks = env.action_masks()
                 actions = np.array([np.flatnonzero(m)[t % m.sum()] for m in masks])
@@ -247,13 +247,13 @@ def test_stepping_the_copies_in_groups_returns_the_whole_step_and_refuses_misuse
     assert all(np.array_equal(a, b) for a, b in zip(grouped, whole, strict=True))
 
 
-@pytest.mark.parametrize("in_process", [True, False])
-def test_reset_drains_a_group_sent_again_before_step_wait(in_process):
+@pytest.mark.parametrize("env_in_learner", [True, False])
+def test_reset_drains_a_group_sent_again_before_step_wait(env_in_learner):
     """A rollout interrupted after a group was received and sent its next step: reset()
     drops that step too, so no stale reply is left in a pipe and the copies run on as a
     fresh VecEnv with the same seed does."""
     def run(interrupted: bool):
-        env = make_vec_env(CFG, "dr", n_envs=3, in_process=in_process)
+        env = make_vec_env(CFG, "dr", n_envs=3, env_in_learner=env_in_learner)
         try:
             env.reset()
             if interrupted:

@@ -166,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                                          deterministic=not args.stochastic,
                                          profile=args.profile))
             cfg = load_config(find_run_dir(target))
-            env_cfg = cfg.env_config if args.profile is None else \
-                profile_env(args.profile, penetration=cfg.env_config.penetration)
+            env_cfg = cfg.scenario if args.profile is None else \
+                profile_env(args.profile, penetration=cfg.scenario.penetration)
             env_configs.append((rows[-1]["profile"], env_cfg.replace(**overrides)))
         wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
         if not env_configs:

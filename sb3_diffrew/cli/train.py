@@ -32,6 +32,7 @@ from sb3_diffrew.algos import (
     resolved_schedule,
 )
 from sb3_diffrew.profiles import PROFILE_NAMES, RUN_PROFILES, profile_settings
+from sb3_diffrew.resources import Resources
 from sb3_diffrew.rewards import REWARDS, RewardConfig, check_reward
 from sb3_diffrew.rewards.wrappers import RewardError
 from sb3_diffrew.run import (
@@ -51,7 +52,6 @@ from sb3_diffrew.run import (
 from sb3_diffrew.seats import SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
 from sb3_diffrew.vec_stack import VEC_ENVS
 
-DEFAULT_QMIX_UPDATE_THREADS = 2  # not the machine's core count: it changes float rounding
 DEFAULT_EPISODES = 2000  # the main job's budget (docs/learning.md)
 
 
@@ -83,9 +83,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                    help="seats: this toolkit's VecEnv (8 learner rows per copy, pipelined); "
                         "supersuit: PettingZoo's SB3 recipe through SuperSuit (one row per env slot; "
                         "ippo and madqn, not CR: docs/supersuit.md)")
-    p.add_argument("--env-in-workers", action="store_true",
-                   help="run every env copy in a worker process (a SUMO crash then cannot take "
-                        "the learner down; slower on few cores)")
+    p.add_argument("--env-in-learner", action=argparse.BooleanOptionalAction, default=True,
+                   help="step env copy 0 in the learner process while workers step the others "
+                        "(faster on few cores); --no-env-in-learner puts every copy in a worker, so a "
+                        "SUMO crash cannot take the learner down")
+    p.add_argument("--env-in-workers", dest="env_in_learner", action="store_false",
+                   help=argparse.SUPPRESS)  # the old name of --no-env-in-learner
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu", help="torch device")
     p.add_argument("--num-threads", type=int, default=1,
                    help="torch intra-op threads of the learner (1 measured fastest on 2 cores: "
@@ -258,7 +261,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
 
 
 RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "update_threads", "device",
-                "save_replay", "env_in_workers", "print_config"}
+                "save_replay", "env_in_learner", "print_config"}
 
 
 def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
@@ -315,32 +318,15 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return cfg, run_dir
 
 
-def resolve_update_threads(given: int | None, algo: str) -> int | None:
-    """Torch threads for the algorithm's updates (None: --num-threads); ValueError if bad."""
-    if given is None:
-        return DEFAULT_QMIX_UPDATE_THREADS if algo == "qmix" else None
-    if algo != "qmix":
-        raise ValueError(f"--update-threads applies to QMIX's updates only (this run is {algo}: "
-                         "its updates run on --num-threads)")
-    if given < 1:
-        raise ValueError(f"--update-threads={given} must be >= 1")
-    return given
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args, parser = parse_args(argv)
-    if args.num_threads < 1:
-        parser.error(f"--num-threads={args.num_threads} must be >= 1")
-    import torch
-
-    torch.set_num_threads(args.num_threads)
     try:
         cfg, run_dir = resolve_run(args, parser, argv)
         if args.print_config:
             print(config_text(cfg), end="")
             return 0
-        update_threads = resolve_update_threads(args.update_threads, cfg.algo)
+        resources = Resources.resolve(cfg.algo, args.num_threads, args.update_threads, args.env_in_learner)
         from sb3_diffrew.training import resolve_device
 
         resolve_device(cfg.device)
@@ -361,8 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = args.resume if args.resume.is_file() else True
     try:
         final = train(cfg, run_dir, resume=resume, show_progress=not args.no_progress,
-                      save_replay=args.save_replay, env_in_learner=not args.env_in_workers,
-                      update_threads=update_threads)
+                      save_replay=args.save_replay, resources=resources)
     except KeyboardInterrupt:
         return 130
     except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError) as err:

@@ -1,0 +1,47 @@
+"""How a run uses the machine, in one object: never what it learns.
+
+The same command gives the same run with any of these settings except ``update_threads``,
+whose count changes QMIX's float rounding; its default is therefore a fixed 2, not the
+machine's core count, and a sweep records the count it gives each cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+QMIX_UPDATE_THREADS = 2  # measured 1.3x faster QMIX updates on 2 cores (docs/training.md)
+
+
+@dataclass(frozen=True)
+class Resources:
+    num_threads: int = 1
+    """Torch intra-op threads of the learner (1 measured fastest on 2 cores: more fight the
+    env workers)."""
+    update_threads: int | None = None
+    """QMIX: torch threads during its updates, which the env copies wait out (None: num_threads)."""
+    env_in_learner: bool = True
+    """Env copy 0 steps in the learner process while workers step the others (faster on few
+    cores); False puts every copy in a worker, where a SUMO crash cannot take the learner down."""
+
+    @classmethod
+    def resolve(cls, algo: str, num_threads: int = 1, update_threads: int | None = None,
+                env_in_learner: bool = True) -> Resources:
+        """The settings for a run of ``algo``, defaults filled in; ValueError naming a bad one."""
+        if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
+            raise ValueError(f"--num-threads={num_threads!r} must be an integer >= 1")
+        if update_threads is None:
+            update_threads = QMIX_UPDATE_THREADS if algo == "qmix" else None
+        elif algo != "qmix":
+            raise ValueError(f"--update-threads applies to QMIX's updates only (this run is {algo}: "
+                             "its updates run on --num-threads)")
+        elif isinstance(update_threads, bool) or not isinstance(update_threads, int) or update_threads < 1:
+            raise ValueError(f"--update-threads={update_threads!r} must be an integer >= 1")
+        return cls(num_threads, update_threads, env_in_learner)
+
+    def apply(self, model=None) -> None:
+        """Set the learner's torch threads, and the model's update threads where it has them."""
+        import torch as th
+
+        th.set_num_threads(self.num_threads)
+        if model is not None and self.update_threads is not None:
+            model.update_threads = self.update_threads
