@@ -15,7 +15,7 @@ FLOORS = {
     "sb3_diffrew.episodes": 2,
     "sb3_diffrew.seats": 3, "sb3_diffrew.supersuit_vec": 3, "sb3_diffrew.centering": 3,
     "sb3_diffrew.vec_env": 4, "sb3_diffrew.persistence": 4,
-    "sb3_diffrew.vec_stack": 5,
+    "sb3_diffrew.vec_stack": 5, "sb3_diffrew.pipelining": 5,
     "sb3_diffrew.algos": 6,
     "sb3_diffrew.run": 7,
     "sb3_diffrew.evaluation": 8, "sb3_diffrew.plot": 8, "sb3_diffrew.report": 8, "sb3_diffrew.sweep": 8,

@@ -264,7 +264,7 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
     from stable_baselines3.common.callbacks import CallbackList
 
     from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
-    from sb3_diffrew.algos.mappo import pipeline_groups
+    from sb3_diffrew.pipelining import pipeline_groups
 
     hp = {**DEFAULTS["ippo"], "episodes_per_update": 8, "batch_size": 64}
     buffers = []
@@ -331,7 +331,7 @@ def test_rollouts_pipeline_only_through_wrappers_that_keep_the_observations():
     by step; reward-only wrappers (return scaling, CR's centering) let them pipeline; one copy
     has nothing to pipeline with."""
     from sb3_diffrew.algos import DEFAULTS, make_algo_env
-    from sb3_diffrew.algos.mappo import pipeline_groups
+    from sb3_diffrew.pipelining import pipeline_groups
 
     cfg = HighwayConfig(penetration=0.5, episode_steps=15)
     for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", False), ("ippo", 2, "cr", True),

@@ -20,10 +20,11 @@ from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
 from stable_baselines3.common.utils import obs_as_tensor
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 
 from ..common.masks import active_rows
 from ..common.numpy_mlp import apply_linear, linear_view, numpy_layers, run_mlp
+from ..pipelining import GroupStepper
 
 MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
 
@@ -160,21 +161,6 @@ class SeatPolicy(MaskableActorCriticPolicy):
         return self.value_net(latent_vf), log_prob, -p_log_p.sum(-1)
 
 
-def pipeline_groups(env: VecEnv) -> list[list[int]] | None:
-    """The copy groups for a pipelined rollout, or None where ``env`` cannot pipeline: its
-    base must step part of its copies (``HighwayVecEnv``), with two groups or more, and every
-    wrapper above it must leave the observations and masks as they are
-    (``keeps_observations``)."""
-    layer = env
-    while isinstance(layer, VecEnvWrapper):
-        # The class's own flag: SB3's VecEnvWrapper forwards unknown attributes to the env below.
-        if not getattr(type(layer), "keeps_observations", False):
-            return None
-        layer = layer.venv
-    groups = layer.copy_groups() if hasattr(layer, "copy_groups") else []
-    return groups if len(groups) > 1 else None
-
-
 class MAPPO(MaskablePPO):
     """MaskablePPO trained on occupied-slot samples only (see the module docstring).
 
@@ -236,8 +222,8 @@ class MAPPO(MaskablePPO):
         self.policy.refresh_numpy_nets()
         rollout_buffer.reset()
         callback.on_rollout_start()
-        groups = pipeline_groups(env) if self.pipeline_rollouts else None
-        steps = (self._pipelined_steps(env, groups, n_rollout_steps, use_masking) if groups
+        stepper = GroupStepper.of(env) if self.pipeline_rollouts else None
+        steps = (self._pipelined_steps(env, stepper, n_rollout_steps, use_masking) if stepper
                  else self._steps(env, n_rollout_steps, use_masking))
         for step, in_flight in steps:
             if not self._store_step(callback, rollout_buffer, *step):
@@ -266,16 +252,13 @@ class MAPPO(MaskablePPO):
         if pending is not None:
             yield pending, False
 
-    def _pipelined_steps(self, env: VecEnv, groups: list[list[int]], n_steps: int, use_masking: bool):
-        """``_steps`` with the copies in groups: the policy acts for a group as soon as its
-        copies are back and sends them their actions, while the other group still steps, so
-        neither the workers nor the learner wait for the slowest copy. The same decisions,
-        draws and buffer as ``_steps`` (tested)."""
-        base = env.unwrapped
-        rows = [base.seat_rows(copies) for copies in groups]
+    def _pipelined_steps(self, env: VecEnv, stepper: GroupStepper, n_steps: int, use_masking: bool):
+        """``_steps`` with the copies in groups (``sb3_diffrew.pipelining``): the policy acts
+        for a group as soon as its copies are back. The same decisions, draws and buffer as
+        ``_steps`` (tested)."""
         decision = None  # the step in flight: (obs, episode_starts, actions, values, log_probs, masks)
         for t in range(n_steps):
-            acted = self._act_by_group(base, groups, rows, first=t == 0, use_masking=use_masking)
+            acted = self._act_by_group(stepper, first=t == 0, use_masking=use_masking)
             if decision is not None:  # every copy of the last step is in: through the wrappers
                 new_obs, rewards, dones, infos = env.step_wait()
                 yield (*decision, new_obs, rewards, dones, infos), True
@@ -285,24 +268,23 @@ class MAPPO(MaskablePPO):
         self._last_obs, self._last_episode_starts = new_obs, dones
         yield (*decision, new_obs, rewards, dones, infos), False
 
-    def _act_by_group(self, base, groups, rows, first: bool, use_masking: bool):
-        """One decision for every seat, group by group: wait for the group's copies, act, send
-        them their actions. The uniforms of the draw are taken for all seats at once, in seat
-        order, so they are the ones ``rollout_step`` would draw for the whole step."""
-        n = base.num_envs
+    def _act_by_group(self, stepper: GroupStepper, first: bool, use_masking: bool):
+        """One decision for every seat, group by group. The uniforms of the draw are taken for
+        all seats at once, in seat order, so they are the ones ``rollout_step`` would draw for
+        the whole step."""
+        n = stepper.num_envs
         uniforms = th.rand(n, 1, dtype=th.float64).numpy() if self.policy.draws_in_numpy else None
         actions, values = np.empty(n, dtype=np.int64), np.empty((n, 1), dtype=np.float32)
         log_probs, masks = np.empty(n, dtype=np.float32), np.empty((n, int(self.action_space.n)), dtype=bool)
-        for copies, r in zip(groups, rows):
-            if first:
-                obs, mask = self._last_obs[r], base.action_masks()[r]
-            else:
-                obs, mask = base.receive_copies(copies)
+
+        def act(rows: np.ndarray, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
             if not use_masking:
-                mask = self._all_legal(len(r))
-            a, v, log_p = self.policy.rollout_step(obs, mask, None if uniforms is None else uniforms[r])
-            base.send_copies(copies, a)
-            actions[r], values[r], log_probs[r], masks[r] = a, v.numpy(), log_p.numpy(), mask
+                mask = self._all_legal(len(rows))
+            a, v, log_p = self.policy.rollout_step(obs, mask, None if uniforms is None else uniforms[rows])
+            actions[rows], values[rows], log_probs[rows], masks[rows] = a, v.numpy(), log_p.numpy(), mask
+            return a
+
+        stepper.decide(act, self._last_obs if first else None)
         return actions, th.from_numpy(values), th.from_numpy(log_probs), masks
 
     def _all_legal(self, n: int) -> np.ndarray:
