@@ -23,7 +23,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from ..common.masks import active_rows, random_legal_actions
-from ..common.numpy_mlp import numpy_layers, run_mlp
+from ..common.numpy_actor import numpy_actor
 from ..vec_stack import masks_in
 
 
@@ -47,7 +47,7 @@ class MaskedQNetwork(QNetwork):
 
 class MaskedDQNPolicy(DQNPolicy):
     """DQNPolicy whose online and target networks are :class:`MaskedQNetwork`; its greedy
-    actions for acting come from a NumPy pass of the online network (:mod:`.numpy_mlp`)."""
+    actions for acting come from a NumPy pass of the online network (``common.numpy_actor``)."""
 
     def __init__(self, observation_space: spaces.Box, action_space: spaces.Discrete, *args,
                  **kwargs) -> None:
@@ -57,14 +57,13 @@ class MaskedDQNPolicy(DQNPolicy):
         super().__init__(observation_space, action_space, *args, **kwargs)
 
     def greedy_actions(self, observation: np.ndarray) -> np.ndarray:
-        """The legal action of highest Q of each row (the same as ``predict(obs, True)``)."""
-        layers = numpy_layers(self.q_net.q_net) if self.device.type == "cpu" else None
-        if layers is None:
+        """The legal action of highest Q of each row (the same as ``predict(obs, True)``),
+        through the network's NumPy mirror where there is one (``common.numpy_actor``)."""
+        mirror = numpy_actor(self)
+        if mirror is None:
             return np.asarray(self.predict(observation, deterministic=True)[0])
         obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.observation_space.shape[0])
-        n_actions = int(self.action_space.n)
-        q = run_mlp(layers, obs[:, : self.q_net.features_extractor.features_dim])
-        return np.where(obs[:, -n_actions:] > 0.5, q, -np.inf).argmax(axis=1)
+        return mirror.greedy(obs, masks_in(obs, int(self.action_space.n)))
 
     def make_q_net(self) -> MaskedQNetwork:
         net_args = self._update_features_extractor(self.net_args, features_extractor=None)

@@ -18,15 +18,12 @@ from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 from sb3_contrib.common.maskable.utils import get_action_masks
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.torch_layers import FlattenExtractor, MlpExtractor
 from stable_baselines3.common.utils import obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 
 from ..common.masks import active_rows
-from ..common.numpy_mlp import apply_linear, linear_view, numpy_layers, run_mlp
+from ..common.numpy_actor import MASKED_LOGIT, NumpyActorCritic, numpy_actor
 from ..pipelining import GroupStepper
-
-MASKED_LOGIT = -1e8  # what sb3-contrib 2.9's MaskableCategorical puts on masked actions
 
 
 class ActiveSeatRolloutBuffer(MaskableRolloutBuffer):
@@ -68,7 +65,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
     both with sb3-contrib's on a fixed batch).
     """
 
-    _numpy_nets: tuple | None = None  # weights for rollout_step (refresh_numpy_nets)
+    _numpy_nets: NumpyActorCritic | None = None  # rollout_step's mirror (refresh_numpy_nets)
 
     def _latents(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         features = self.extract_features(obs)
@@ -97,34 +94,16 @@ class SeatPolicy(MaskableActorCriticPolicy):
 
     def rollout_step(self, obs: np.ndarray, action_masks: np.ndarray,
                      uniforms: np.ndarray | None = None) -> tuple[np.ndarray, th.Tensor, th.Tensor]:
-        """``forward`` for collecting rollouts, in NumPy: (actions, values, log-probabilities).
-
-        See :mod:`.numpy_mlp` for why (63 us against 154 for ``forward``, step_costs.py). The weight
-        copies are refreshed per rollout, and the uniforms come from torch's generator, so a seed still
-        fixes the run (``uniforms``, one per row in [0, 1), are drawn by the caller when it
-        acts for part of a step). Networks it cannot mirror (a features extractor other
-        than flatten, activations other than tanh/ReLU) go through ``forward``."""
+        """``forward`` for collecting rollouts: (actions, values, log-probabilities), through
+        the NumPy mirror of the policy where there is one (``common.numpy_actor``; 63 us
+        against 154 for ``forward``, step_costs.py), refreshed per rollout. ``uniforms`` (one
+        per row in [0, 1)) are drawn by the caller when it acts for part of a step."""
         if self._numpy_nets is None:
             with th.no_grad():
                 actions, values, log_p = self(th.as_tensor(obs), action_masks=action_masks)
             return actions.numpy(), values, log_p
-        actor_dim, pi, vf, (w_a, b_a), (w_v, b_v) = self._numpy_nets
-        x = obs.reshape(len(obs), -1)
-        logits = apply_linear(run_mlp(pi, x[:, :actor_dim]), (w_a, b_a))
-        logits = np.where(action_masks.reshape(logits.shape), logits, MASKED_LOGIT)
-        logits -= logits.max(axis=1, keepdims=True)
-        weights = np.exp(logits)  # masked actions: exactly 0
-        cdf = weights.cumsum(axis=1)
-        log_p = logits - np.log(cdf[:, -1:])
-        # Inverse-CDF sampling from the masked softmax (what torch.multinomial draws): the
-        # first action whose cumulative weight exceeds u in [0, total). A masked action adds
-        # no weight, so it is never the first to exceed u.
-        if uniforms is None:
-            uniforms = th.rand(len(x), 1, dtype=th.float64).numpy()
-        actions = (cdf <= uniforms.reshape(-1, 1) * cdf[:, -1:]).sum(axis=1)
-        values = apply_linear(run_mlp(vf, x), (w_v, b_v))
-        return (actions, th.from_numpy(values.astype(np.float32)),
-                th.from_numpy(log_p[np.arange(len(x)), actions].astype(np.float32)))
+        actions, values, log_p = self._numpy_nets(obs, action_masks, uniforms)
+        return actions, th.from_numpy(values), th.from_numpy(log_p)
 
     @property
     def draws_in_numpy(self) -> bool:
@@ -132,23 +111,8 @@ class SeatPolicy(MaskableActorCriticPolicy):
         return self._numpy_nets is not None
 
     def refresh_numpy_nets(self) -> None:
-        """Copies of the current parameters for ``rollout_step`` (None: it uses ``forward``)."""
-        self._numpy_nets = None
-        extractors = (self.features_extractor, self.pi_features_extractor, self.vf_features_extractor)
-        # MlpExtractor, or the central critic's split (the actor reads the first actor_dim)
-        actor_dim = getattr(self.mlp_extractor, "actor_dim", None)
-        if (not all(type(e) is FlattenExtractor for e in extractors) or self.device.type != "cpu"
-                or (type(self.mlp_extractor) is not MlpExtractor and actor_dim is None)):
-            return
-        # Copies, refreshed every rollout (the parameters do not change within one): row by row
-        # the same results however many rows a call gets (linear_view), so a pipelined rollout
-        # acting group by group makes the step-by-step loop's decisions, bit for bit.
-        nets = [numpy_layers(self.mlp_extractor.policy_net, copy=True),
-                numpy_layers(self.mlp_extractor.value_net, copy=True)]
-        if None in nets:
-            return
-        heads = [linear_view(lin, copy=True) for lin in (self.action_net, self.value_net)]
-        self._numpy_nets = (actor_dim, *nets, *heads)
+        """A NumPy mirror of the current parameters for ``rollout_step`` (None: ``forward``)."""
+        self._numpy_nets = numpy_actor(self)
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,
                          action_masks: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
