@@ -72,6 +72,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "exploration_fraction": 0.5,  # linear: decay over this share of the budget
         "max_grad_norm": 10.0,
         "net_arch": [64, 64],
+        # rewards / running std of the return, as PPO's (beyond the paper; False: the raw rewards)
+        "normalize_reward": False,
     },
 }
 
