@@ -60,6 +60,24 @@ def train_rate(algo: str, episodes: int, extra: list[str], run_dir: Path,
     return steps / seconds, wall - float(last["time_s"])
 
 
+class _Results:
+    """Result lines printed, and with ``--out`` also written after the command that made them."""
+
+    def __init__(self, path: Path | None, argv: list[str]) -> None:
+        self.path = path
+        if path is not None:
+            import shlex
+
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(f"# command: python {shlex.join(['benchmarks/train_speed.py', *argv[1:]])}\n")
+
+    def line(self, text: str) -> None:
+        print(text, flush=True)
+        if self.path is not None:
+            with open(self.path, "a") as fh:
+                fh.write(text + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", default=["ippo", "mappo", "madqn", "qmix"])
@@ -69,12 +87,16 @@ def main() -> None:
     parser.add_argument("--baseline-ref", default=None, metavar="GIT_REF",
                         help="also time train.py of this commit (a temporary git worktree, same "
                              "Python environment) in the same command, and print the speedup")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="also write the command and the result lines here (benchmarks/tables.py "
+                             "turns benchmarks/results/*.txt into docs/benchmarks.md's tables)")
     parser.add_argument("--vec-env", choices=("seats", "supersuit"), default="seats",
                         help="supersuit: also time train.py --vec-env supersuit beside ours")
     parser.add_argument("--baseline-algo", default=None, metavar="NAME",
                         help="the algorithm's name in the baseline commit, if it differs (before "
                              "0.2.0, 'mappo' was today's 'ippo')")
     args, extra = parser.parse_known_args()
+    out = _Results(args.out, sys.argv)
     extra = [a for a in extra if a != "--"] + ["--penetration", str(args.penetration)]
     cfg = HighwayConfig(penetration=args.penetration)
     with tempfile.TemporaryDirectory() as tmp:
@@ -97,13 +119,15 @@ def main() -> None:
                                          Path(tmp) / "base_runs", base_root)
                     print(f"# {algo}: baseline {args.baseline_ref} train_env_steps_per_s={base:.0f} "
                           f"speedup={train / base:.2f}")
-                print(f"algo={algo} train_env_steps_per_s={train:.0f} "
-                      f"env_only_steps_per_s={env_only:.0f} ratio={train / env_only:.3f}", flush=True)
+                    out.line(f"algo={algo} baseline={args.baseline_ref} baseline_env_steps_per_s={base:.0f} "
+                             f"this_env_steps_per_s={train:.0f} speedup={train / base:.2f}")
+                out.line(f"algo={algo} train_env_steps_per_s={train:.0f} "
+                         f"env_only_steps_per_s={env_only:.0f} ratio={train / env_only:.3f}")
                 if args.vec_env == "supersuit":
                     theirs, _ = train_rate(algo, args.episodes, [*extra, "--vec-env", "supersuit"],
                                            Path(tmp) / "supersuit_runs")
-                    print(f"algo={algo} supersuit_env_steps_per_s={theirs:.0f} "
-                          f"seats_over_supersuit={train / theirs:.2f}", flush=True)
+                    out.line(f"algo={algo} supersuit_env_steps_per_s={theirs:.0f} "
+                             f"seats_over_supersuit={train / theirs:.2f}")
         finally:
             if base_root is not None:
                 subprocess.run(["git", "worktree", "remove", "--force", str(base_root)], cwd=ROOT,
