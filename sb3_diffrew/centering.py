@@ -17,6 +17,7 @@ import math
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
 
+from .common.layout import SeatLayout
 from .rewards import RewardCentering, RewardConfig
 
 
@@ -30,8 +31,8 @@ class VecRewardCentering(VecEnvWrapper):
         c = config or RewardConfig()
         self.centering = RewardCentering(c.cr_mode, c.cr_beta, c.cr_offset, c.cr_initial, c.cr_window)
         self.training = training
-        self._seats = venv.n_seats  # private: SB3's attribute lookup refuses shadowed names
-        self._episode_offset = np.zeros(venv.num_envs // venv.n_seats)
+        self._layout = SeatLayout.of(venv)  # private: SB3's attribute lookup refuses shadowed names
+        self._episode_offset = np.zeros(self._layout.n_copies)
 
     def reset(self) -> np.ndarray:
         self._episode_offset[:] = 0.0
@@ -42,19 +43,20 @@ class VecRewardCentering(VecEnvWrapper):
         team, acted = self.venv.team_rewards()
         ends = self.venv.episode_ends()
         infos = list(infos)  # ours to hand on; the list and dicts below stay as they came
-        m = self._seats
+        layout = self._layout
         for c, reward in enumerate(team):
             if not math.isnan(reward):
                 centered = self.centering(reward, c) if self.training else reward - self.centering.r_bar
-                rows = slice(c * m, (c + 1) * m)
+                rows = layout.rows(c)
                 rewards[rows] = np.where(acted[rows], centered, rewards[rows])
                 self._episode_offset[c] += centered - reward
             if ends[c]:
                 if self.training:
                     self.centering.end_episode(c)
-                summary = infos[c * m].get("episode_metrics")
+                first = layout.first_row(c)
+                summary = infos[first].get("episode_metrics")
                 if summary is not None:  # a new summary with the centering: never the env's, mutated
-                    infos[c * m] = {**infos[c * m], "episode_metrics": {
+                    infos[first] = {**infos[first], "episode_metrics": {
                         **summary, "team_return": summary["team_return"] + self._episode_offset[c],
                         "components": {**summary["components"], "centering": float(self._episode_offset[c])},
                         "reward_state": self.get_reward_state()}}

@@ -29,6 +29,7 @@ from envs.highway.config import HighwayConfig
 from envs.highway.fixed_agents import fixed_agents
 from envs.highway.highway import HighwayEnv
 
+from .common.layout import SeatLayout
 from .episodes import EpisodeAccount
 from .rewards import RewardConfig, make_reward_env
 
@@ -77,6 +78,7 @@ class SuperSuitVecEnv(VecEnvWrapper):
     def __init__(self, venv, n_slots: int, episode_steps: int) -> None:
         super().__init__(venv)
         self.n_seats, self.n_copies, self.episode_steps = n_slots, venv.num_envs // n_slots, episode_steps
+        self._layout = SeatLayout(self.n_copies, n_slots)
         self._masks = np.ones((self.num_envs, int(self.action_space.n)), dtype=bool)
         self._episode_ends = np.zeros(self.n_copies, dtype=bool)
         self._pending_seed: int | None = None
@@ -104,7 +106,7 @@ class SuperSuitVecEnv(VecEnvWrapper):
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
         self._take_masks(infos)
-        self._episode_ends = np.asarray(dones, dtype=bool).reshape(self.n_copies, self.n_seats).all(axis=1)
+        self._episode_ends = self._layout.by_copy(np.asarray(dones, dtype=bool)).all(axis=1)
         return obs, rewards, np.asarray(dones, dtype=bool), infos
 
     def _take_masks(self, infos: list[dict]) -> None:

@@ -36,6 +36,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 
+from .common.layout import SeatLayout
 from .rewards import RewardConfig
 from .rewards.wrappers import RewardError
 from .seats import (
@@ -172,6 +173,7 @@ class HighwayVecEnv(VecEnv):
                 "n_seats": n_seats, "with_state": with_state, "decision_interval": decision_interval,
                 "seat_order": seat_order}
         self.n_copies, self.n_seats, self.with_state = n_envs, n_seats, with_state
+        self.layout = SeatLayout(n_envs, n_seats)
         self.decision_interval = decision_interval
         # A VecEnv step is one decision: episode_steps counts decisions (the learner's steps)
         self.episode_steps = env_config.episode_steps // decision_interval
@@ -232,26 +234,26 @@ class HighwayVecEnv(VecEnv):
         if unsent:
             raise RuntimeError(f"step_wait() with copies {unsent} not sent this step: send every "
                                "copy its actions (send_copies or step_async) first")
-        m = self.n_seats
+        layout = self.layout
         rewards = np.zeros(self.num_envs, dtype=np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for c, out in enumerate(self._received):
-            base = c * m
+            rows, first = layout.rows(c), layout.first_row(c)
             self._team[c] = out.team_reward
-            self._acted[base:base + m] = out.acted
-            rewards[base:base + m] = out.rewards
+            self._acted[rows] = out.acted
+            rewards[rows] = out.rewards
             done = out.terminated | out.truncated
-            dones[base:base + m] = done
+            dones[rows] = done
             for seat in np.flatnonzero(done):
-                info = infos[base + seat]
+                info = infos[first + seat]
                 info["terminal_observation"] = out.terminal_obs[seat]
                 info["TimeLimit.truncated"] = bool(out.truncated[seat])
                 if seat in out.exits:
                     info["exit"] = out.exits[seat]
             self._episode_ends[c] = out.summary is not None
             if out.summary is not None:  # for loggers; control reads episode_ends()
-                infos[base]["episode_metrics"] = out.summary
+                infos[first]["episode_metrics"] = out.summary
         self._received = [None] * self.n_copies
         return self._obs.copy(), rewards, dones, infos
 
@@ -269,7 +271,7 @@ class HighwayVecEnv(VecEnv):
         key = tuple(copies)
         rows = self._rows_of.get(key)
         if rows is None:  # a few groups, asked for every step: computed once each
-            rows = (np.asarray(key, dtype=np.int64)[:, None] * self.n_seats + np.arange(self.n_seats)).ravel()
+            rows = self.layout.rows_of(key)
             rows.flags.writeable = False
             self._rows_of[key] = rows
         return rows
@@ -305,7 +307,7 @@ class HighwayVecEnv(VecEnv):
             self._received[c] = out
 
     def _take(self, c: int, out: SeatStep) -> None:
-        rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+        rows = self.layout.rows(c)
         self._obs[rows] = out.obs
         self._masks[rows] = out.masks
         if out.state is not None:

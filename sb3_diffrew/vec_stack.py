@@ -15,6 +15,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from .common.layout import SeatLayout
+
 OBSERVATION_EXTRAS = (None, "state", "mask")
 
 
@@ -53,7 +55,7 @@ class StateAugmentedVecEnv(AppendedObservation):
         super().__init__(venv, venv.state_dim)
 
     def extra(self) -> np.ndarray:
-        return np.repeat(self.venv.global_states(), self.venv.n_seats, axis=0)
+        return SeatLayout.of(self.venv).to_rows(self.venv.global_states())
 
 
 class MaskInObservation(AppendedObservation):

@@ -155,7 +155,9 @@ def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
 
 def copies_of(venv, n_seats: int) -> int:
     """Env copies behind a seat VecEnv (SB3's ``num_envs`` counts seats of all copies)."""
-    return int(venv.num_envs) // n_seats
+    from ..common.layout import SeatLayout
+
+    return SeatLayout(int(venv.num_envs) // n_seats, n_seats).n_copies
 
 
 def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:

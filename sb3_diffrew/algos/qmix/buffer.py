@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from ...common.layout import SeatLayout
 from ...common.masks import active_rows
 
 
@@ -76,11 +77,11 @@ class EpisodeRecorder:
     KEYS = ("obs", "state", "avail", "active", "actions", "reward")
 
     def __init__(self, n_copies: int, n_seats: int) -> None:
-        self.n_copies, self.n_seats = n_copies, n_seats
+        self.layout = SeatLayout(n_copies, n_seats)
         self.episodes: list[dict[str, list]] = []
 
     def start_all(self, obs: np.ndarray, states: np.ndarray, masks: np.ndarray) -> None:
-        self.episodes = [self._start(obs, states, masks, c) for c in range(self.n_copies)]
+        self.episodes = [self._start(obs, states, masks, c) for c in range(self.layout.n_copies)]
 
     def _start(self, obs, states, masks, c: int) -> dict[str, list]:
         episode: dict[str, list] = {key: [] for key in self.KEYS}
@@ -88,7 +89,7 @@ class EpisodeRecorder:
         return episode
 
     def _append_inputs(self, episode, obs, states, masks, c: int) -> None:
-        rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+        rows = self.layout.rows(c)
         avail = np.asarray(masks[rows], bool)
         episode["obs"].append(np.asarray(obs[rows], np.float32))
         episode["state"].append(states[c])
@@ -101,7 +102,7 @@ class EpisodeRecorder:
         (``episode_ends``: per copy, from the VecEnv)."""
         ended = []
         for c, episode in enumerate(self.episodes):
-            rows = slice(c * self.n_seats, (c + 1) * self.n_seats)
+            rows = self.layout.rows(c)
             active = episode["active"][-1]  # the seats that held a vehicle at this decision
             episode["actions"].append(actions[rows])
             episode["reward"].append(float(rewards[rows][active][0]) if active.any() else 0.0)
