@@ -8,7 +8,9 @@ acts through torch, the same result more slowly):
   log-probabilities; built from float64 copies of the weights (``numpy_mlp.linear_view``), so
   refresh it after every update;
 - a Q-network (MADQN's): :class:`NumpyQ`, greedy legal actions, on views of the weights that
-  follow the optimiser.
+  follow the optimiser;
+- QMIX's recurrent agent: :class:`NumpyGRUAgent`, one decision of every seat (fc1, ReLU,
+  torch's GRUCell, the Q heads), on views of the weights.
 
 Learning stays in torch. ``tests/test_seats.py`` and ``tests/test_madqn.py`` check each mirror
 against its torch pass.
@@ -66,11 +68,45 @@ class NumpyQ:
         return np.where(masks, q, -np.inf).argmax(axis=1)
 
 
-def numpy_actor(policy) -> NumpyActorCritic | NumpyQ | None:
+class NumpyGRUAgent:
+    """One decision of QMIX's agent for every seat (module docstring)."""
+
+    def __init__(self, agent, n_actions: int, n_agents: int, seat_id: bool) -> None:
+        self.agent, self.n_actions, self.n_agents, self.seat_id = agent, n_actions, n_agents, seat_id
+
+    def step(self, obs: np.ndarray, last_action: np.ndarray, last_active: np.ndarray,
+             hidden) -> tuple[np.ndarray, np.ndarray]:
+        """(Q (C*K, A), the GRU memory after the decision) for ``obs`` (C, K, obs_dim); the
+        memory is zeroed where the seat was not active at the last decision."""
+        agent, n = self.agent, obs.shape[0] * obs.shape[1]
+        onehot = np.eye(self.n_actions, dtype=np.float32)[np.maximum(last_action, 0)]
+        parts = [obs, onehot * last_active[..., None]]  # the agent's inputs
+        if self.seat_id:
+            ids = np.eye(self.n_agents, dtype=np.float32)
+            parts.append(np.broadcast_to(ids, (*obs.shape[:2], self.n_agents)))
+        x = run_mlp([linear_view(agent.fc1), "ReLU"], np.concatenate(parts, axis=-1).reshape(n, -1))
+        h = np.asarray(hidden, dtype=np.float32) * last_active.reshape(n, 1)
+        rnn = agent.rnn  # torch's GRUCell: gates [r, z, n]; n = tanh(x_n + r * (W_hn h + b_hn))
+        gx = x @ rnn.weight_ih.detach().numpy().T + rnn.bias_ih.detach().numpy()
+        gh = h @ rnn.weight_hh.detach().numpy().T + rnn.bias_hh.detach().numpy()
+        d = rnn.hidden_size
+        r = 1.0 / (1.0 + np.exp(-(gx[:, :d] + gh[:, :d])))
+        z = 1.0 / (1.0 + np.exp(-(gx[:, d:2 * d] + gh[:, d:2 * d])))
+        cand = np.tanh(gx[:, 2 * d:] + r * gh[:, 2 * d:])
+        h = ((1.0 - z) * cand + z * h).astype(np.float32)
+        q = run_mlp([linear_view(agent.fc2)], h)
+        if agent.local is not None:
+            q = q + run_mlp([linear_view(agent.local)], h)
+        return q, h
+
+
+def numpy_actor(policy) -> NumpyActorCritic | NumpyQ | NumpyGRUAgent | None:
     """The NumPy mirror of ``policy``'s acting pass, or None where it cannot mirror one (a GPU
     policy, a features extractor other than flatten, activations other than tanh/ReLU)."""
     if policy.device.type != "cpu":
         return None
+    if hasattr(policy, "agent"):  # QMIX
+        return NumpyGRUAgent(policy.agent, policy.n_actions, policy.n_agents, policy.seat_id)
     q_net = getattr(policy, "q_net", None)
     if q_net is not None:  # MADQN: the online network, read through views
         layers = numpy_layers(q_net.q_net)

@@ -14,7 +14,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from ...common.numpy_mlp import linear_view, run_mlp
+from ...common.numpy_actor import numpy_actor
 
 # (GRU memory (copies * seats, hidden): NumPy on the CPU, a tensor elsewhere; last action
 # (copies, seats); last occupied (copies, seats))
@@ -209,8 +209,8 @@ class QMIXPolicy(BasePolicy):
         hidden, last_action, last_active = state
         if episode_start is not None:
             last_active = last_active & ~np.asarray(episode_start, bool).reshape(c, k)
-        if self.device.type == "cpu":
-            q, hidden = self._numpy_agent_step(obs, last_action, last_active, hidden)
+        if self.device.type == "cpu":  # the agent's NumPy mirror, on views of its parameters
+            q, hidden = numpy_actor(self).step(obs, last_action, last_active, hidden)
         else:
             keep = th.as_tensor(last_active.reshape(-1, 1), dtype=th.float32, device=self.device)
             with th.no_grad():
@@ -223,31 +223,6 @@ class QMIXPolicy(BasePolicy):
         q = q.reshape(c, k, n_act)
         q[~masks] = -np.inf
         return q, hidden, masks, active
-
-    def _numpy_agent_step(self, obs: np.ndarray, last_action: np.ndarray, last_active: np.ndarray,
-                          hidden: np.ndarray | th.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """The agent's forward (fc1, ReLU, GRUCell, Q heads) for one decision, in NumPy on
-        views of its parameters (why: :mod:`sb3_diffrew.common.numpy_mlp`)."""
-        agent, n = self.agent, obs.shape[0] * obs.shape[1]
-        onehot = np.eye(self.n_actions, dtype=np.float32)[np.maximum(last_action, 0)]
-        parts = [obs, onehot * last_active[..., None]]  # agent_inputs, in NumPy
-        if self.seat_id:
-            ids = np.eye(self.n_agents, dtype=np.float32)
-            parts.append(np.broadcast_to(ids, (*obs.shape[:2], self.n_agents)))
-        x = run_mlp([linear_view(agent.fc1), "ReLU"], np.concatenate(parts, axis=-1).reshape(n, -1))
-        h = np.asarray(hidden, dtype=np.float32) * last_active.reshape(n, 1)
-        rnn = agent.rnn  # torch's GRUCell: gates [r, z, n]; n = tanh(x_n + r * (W_hn h + b_hn))
-        gx = x @ rnn.weight_ih.detach().numpy().T + rnn.bias_ih.detach().numpy()
-        gh = h @ rnn.weight_hh.detach().numpy().T + rnn.bias_hh.detach().numpy()
-        d = self.hidden_dim
-        r = 1.0 / (1.0 + np.exp(-(gx[:, :d] + gh[:, :d])))
-        z = 1.0 / (1.0 + np.exp(-(gx[:, d:2 * d] + gh[:, d:2 * d])))
-        cand = np.tanh(gx[:, 2 * d:] + r * gh[:, 2 * d:])
-        h = ((1.0 - z) * cand + z * h).astype(np.float32)
-        q = run_mlp([linear_view(agent.fc2)], h)
-        if agent.local is not None:
-            q = q + run_mlp([linear_view(agent.local)], h)
-        return q, h
 
     @staticmethod
     def next_state(actions: np.ndarray, hidden: th.Tensor, active: np.ndarray) -> QMIXState:
