@@ -34,7 +34,7 @@ _PPO: dict[str, Any] = {
         # env steps whatever the number of copies (Table 2's "batch size 32 (episodic)" is
         # QMIX's; for PPO, 4 episodes per update measured best: docs/profiles.md)
         "episodes_per_update": 4,
-        "batch_size": 256,       # occupied-slot samples per minibatch
+        "batch_size": 256,       # occupied-seat samples per minibatch
         "n_epochs": 5,
         "gae_lambda": 0.95,
         "clip_range": 0.2,

@@ -1,9 +1,11 @@
-"""MAPPO-like training: sb3-contrib MaskablePPO, one policy shared by all slots, team reward.
+"""MAPPO and IPPO: sb3-contrib MaskablePPO, one policy shared by all seats, the team reward.
 
-The default critic is decentralised (it sees the slot's own observation), as in MaskablePPO.
-Samples from empty slots (one legal action, so no policy gradient) are dropped from the
-update entirely: they would otherwise dilute the advantage normalisation, the entropy bonus
-and the value loss by the share of empty slots (80-90 % at the paper's densities).
+IPPO's critic is decentralised (it sees the seat's own observation), as in MaskablePPO;
+MAPPO's also reads the global state (``central_critic.py``). Samples from empty seats (one
+legal action, so no policy gradient) are dropped from the update entirely: they would
+otherwise dilute the advantage normalisation, the entropy bonus and the value loss by the
+share of empty seats. Acting goes through the policy's NumPy mirror (``common.numpy_actor``)
+and, where the VecEnv allows it, group by group (``sb3_diffrew.pipelining``).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ..pipelining import GroupStepper
 
 
 class ActiveSeatRolloutBuffer(MaskableRolloutBuffer):
-    """MaskableRolloutBuffer whose minibatches hold only occupied-slot samples."""
+    """MaskableRolloutBuffer whose minibatches hold only occupied-seat samples."""
 
     active_share: float = float("nan")
 
@@ -126,7 +128,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
 
 
 class MAPPO(MaskablePPO):
-    """MaskablePPO trained on occupied-slot samples only (see the module docstring).
+    """MaskablePPO trained on occupied-seat samples only (see the module docstring).
 
     Its rollout loop is sb3-contrib 2.9's ``collect_rollouts`` with two changes of order,
     neither of which changes the buffer, the callbacks or the learning (both tested bit for
