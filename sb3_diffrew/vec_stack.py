@@ -1,10 +1,10 @@
 """The VecEnv stack an algorithm reads, built here from what its spec declares it needs.
 
 ``build_vec_stack``: the seats (``sb3_diffrew.vec_env``) or SuperSuit's rows
-(``sb3_diffrew.supersuit_vec``); CR's centering over all copies and the return scaling
-(``sb3_diffrew.centering``); then what the algorithm reads beyond a seat's observation,
-appended to it on the learner side: the global state (MAPPO's central critic) or the action
-mask (MADQN's replay buffer keeps it with the next observation).
+(``sb3_diffrew.supersuit_vec``); CR's centering over all copies (``sb3_diffrew.centering``);
+what the algorithm reads beyond a seat's observation, appended to it on the learner side: the
+global state (MAPPO's central critic) or the action mask (MADQN's replay buffer keeps it with
+the next observation); then the return scaling.
 """
 
 from __future__ import annotations
@@ -120,12 +120,14 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
         venv = VecRewardCentering(venv, reward_config, training=training)
         if reward_state:
             venv.set_reward_state(reward_state)
-    if normalize_reward and training:
-        from .centering import VecReturnScaling
-
-        venv = VecReturnScaling(venv, gamma=gamma)
     if observation_extra == "state":
         venv = StateAugmentedVecEnv(venv)
     elif observation_extra == "mask":
         venv = MaskInObservation(venv)
+    if normalize_reward and training:
+        # On top: SB3's off-policy algorithms store the observations of a VecNormalize they
+        # find in the stack (get_original_obs), which must be the ones the policy reads.
+        from .centering import VecReturnScaling
+
+        venv = VecReturnScaling(venv, gamma=gamma)
     return venv

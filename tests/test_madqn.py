@@ -117,3 +117,14 @@ def test_numpy_greedy_actions_are_the_q_networks_legal_argmax():
     greedy = policy.greedy_actions(obs)
     assert np.array_equal(greedy, policy.predict(obs, deterministic=True)[0])
     assert masks[np.arange(200), greedy].all()
+
+
+def test_madqn_trains_with_its_rewards_scaled(tmp_path):
+    """normalize_reward for MADQN (beyond the paper): SB3's DQN stores what the VecNormalize it
+    finds calls the original observations, so the scaling sits above the masks in the
+    observation and the replay buffer keeps the masks."""
+    from test_training import run_train
+
+    run = run_train(tmp_path, "madqn", "dr", episodes=2, extra=["--set", "normalize_reward=true"])
+    assert "normalize_reward: true" in (run / "config.yaml").read_text()
+    assert (run / "final.safetensors").exists()
