@@ -278,3 +278,13 @@ def test_updates_run_on_update_threads_and_set_the_count_back():
     assert th.get_num_threads() == 1
     with pytest.raises(ValueError, match="update_threads"):
         QMIX("QMIXPolicy", venv, update_threads=0)
+
+
+def test_qmix_trains_with_its_rewards_scaled(tmp_path):
+    """normalize_reward for QMIX (beyond the paper): the vector layer scales the rewards the
+    recorder reads; the setting is recorded and the run finishes."""
+    from test_training import run_train
+
+    run = run_train(tmp_path, "qmix", "dr", episodes=3, extra=["--set", "normalize_reward=true"])
+    assert "normalize_reward: true" in (run / "config.yaml").read_text()
+    assert (run / "final.safetensors").exists()

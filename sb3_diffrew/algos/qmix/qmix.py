@@ -60,6 +60,9 @@ class QMIX(BaseAlgorithm):
         a bug: the mixer then ignores the state); off in every profile
     :param mix_empty_seats: let empty seats' Q-values into the mixer, as the authors' code
         did (looks like a bug); off in every profile
+    :param normalize_reward: rewards over the running std of the discounted return, as PPO's
+        (beyond the paper; off by default): applied by the vector layer (``vec_stack``), below
+        the team reward this algorithm records
     :param update_threads: torch intra-op threads during an update, set back after it (the
         env copies wait out QMIX's updates, so a second core is free: 2 threads make updates
         faster on 2 cores, benchmarks/qmix_speed.py); None: the process's setting. A
@@ -87,7 +90,8 @@ class QMIX(BaseAlgorithm):
                  optimizer: str = "rmsprop", rmsprop_alpha: float = 0.99, rmsprop_eps: float = 1e-5,
                  td_lambda: float = 0.0, double_q: bool = True, seat_id: bool = False,
                  updates_per_episode: int = 1, local_q_l1: float = 0.0, zero_state: bool = False,
-                 mix_empty_seats: bool = False, update_threads: int | None = None,
+                 mix_empty_seats: bool = False, normalize_reward: bool = False,
+                 update_threads: int | None = None,
                  dims: dict[str, int] | None = None,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None,
                  verbose: int = 0, seed: int | None = None, device: th.device | str = "auto",
@@ -114,6 +118,7 @@ class QMIX(BaseAlgorithm):
         self.td_lambda, self.double_q, self.seat_id = td_lambda, double_q, seat_id
         self.updates_per_episode, self.local_q_l1 = updates_per_episode, local_q_l1
         self.zero_state, self.mix_empty_seats = zero_state, mix_empty_seats
+        self.normalize_reward = normalize_reward
         if update_threads is not None and (isinstance(update_threads, bool)
                                            or not isinstance(update_threads, int) or update_threads < 1):
             raise ValueError(f"update_threads={update_threads!r} must be an integer >= 1 or None")
