@@ -155,9 +155,7 @@ def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
 
 def copies_of(venv, n_seats: int) -> int:
     """Env copies behind a seat VecEnv (SB3's ``num_envs`` counts seats of all copies)."""
-    from ..common.layout import SeatLayout
-
-    return SeatLayout(int(venv.num_envs) // n_seats, n_seats).n_copies
+    return int(venv.num_envs) // n_seats
 
 
 def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
@@ -282,11 +280,6 @@ def spec(algo: str) -> AlgoSpec:
     if algo not in SPECS:
         raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
     return SPECS[algo]
-
-
-def needs_state(algo: str, hp: dict[str, Any] | None = None) -> bool:  # noqa: ARG001
-    """Whether the algorithm reads the global state (QMIX's mixer, MAPPO's central critic)."""
-    return spec(algo).reads_state
 
 
 def check_vec_env(vec_env: str, algo: str, reward) -> None:
