@@ -206,3 +206,26 @@ def test_per_cav_credit_pays_each_cav_its_own_terms_and_averages_to_the_team_com
     team = make_reward_env(base, "dr")
     _, shared, _, _, _ = team.step({slow: 3, fast: 5})
     assert shared[slow] == shared[fast]  # the paper's team reward
+
+
+@pytest.mark.parametrize("team", [True, False])
+def test_lane_change_cost_charges_each_change_and_is_absent_in_the_papers_dr(empty_road, team):
+    base = empty_road
+    cost = 20.0
+    env = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost, dr_team=team))
+    for lane, x in ((1, 40.0), (2, 120.0)):
+        base.add_vehicle(True, "straight", lane, x, 15.0)
+    env.step({})
+    mover, holder = base.agents
+    _, rewards, _, _, infos = env.step({mover: 1, holder: 4})  # a change to the right vs hold
+    components = infos[mover]["reward_components"]
+    assert components["lane_change"] == pytest.approx(-cost / 2)  # one change over two CAVs
+    assert np.mean([rewards[mover], rewards[holder]]) == pytest.approx(sum(components.values()))
+    paper = make_reward_env(base, "dr")
+    _, _, _, _, infos = paper.step({mover: 4, holder: 4})
+    assert "lane_change" not in infos[mover]["reward_components"]
+
+
+def test_negative_lane_change_cost_is_refused():
+    with pytest.raises(ValueError, match="dr_lane_change_cost"):
+        RewardConfig(dr_lane_change_cost=-1.0)

@@ -92,6 +92,12 @@ class RewardConfig:
     dr_headway: float = 10.0
     """Bumper-to-bumper gap (m) to the leader under which ``headway`` counts: Flow's
     ``get_headway``, which the authors' code compares with 10."""
+    dr_lane_change_cost: float = 0.0
+    """Beyond the paper (0: the paper's DR): a cost per lane change of a CAV, taken like the
+    action term (summed over the acting CAVs, divided as ``dr_norm`` says). DR's lateral term
+    pays for a move toward a target lane, but a change that gains nothing costs nothing, so a
+    value method's greedy policy is indifferent between holding and weaving; this breaks the
+    tie (docs/learning.md)."""
     dr_team: bool = True
     """True (the paper): every CAV gets the team reward mean_i(w1 r_a + w2 r_p) + shared terms.
     False (beyond the paper): per-CAV credit, each CAV gets its own w1 r_a + w2 r_p and its own
@@ -117,6 +123,8 @@ class RewardConfig:
             raise ValueError(f"dr_zeta={self.dr_zeta!r} must be >= 0 (lateral decay of Eq. 21)")
         if self.dr_road_length is not None and self.dr_road_length <= 0:
             raise ValueError(f"dr_road_length={self.dr_road_length!r} must be > 0 or None")
+        if self.dr_lane_change_cost < 0:
+            raise ValueError(f"dr_lane_change_cost={self.dr_lane_change_cost!r} must be >= 0 (a cost per lane change)")
         for name in ("dr_keep_speed", "dr_arrival_zone", "dr_arrival_min_speed", "dr_headway"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")

@@ -227,9 +227,10 @@ class DifferentiatedReward(TeamRewardWrapper):
         r_flow = (flow_sum if c.dr_flow == "sum" else
                   flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
-        self._terms = (r_a, r_p, arrived)  # each CAV's own terms, for per-CAV credit
+        changed = np.abs(record["lane_change"]) > 0
+        self._terms = (r_a, r_p, arrived, changed)  # each CAV's own terms, for per-CAV credit
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
-        return {
+        components = {
             "action": w1 * float(sum(r_a)) / per_cav,
             "position": w2 * float(np.array(r_p).sum()) / per_cav,  # NumPy's summation order
             "flow": w3 * r_flow,
@@ -237,6 +238,9 @@ class DifferentiatedReward(TeamRewardWrapper):
             # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
             "arrival": c.dr_arrival * float(arrived.sum() if c.dr_team else arrived.mean()),
         }
+        if c.dr_lane_change_cost:  # absent at 0, so the paper's DR logs what it always did
+            components["lane_change"] = -c.dr_lane_change_cost * float(changed.sum()) / per_cav
+        return components
 
     def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
         """Per CAV: 1 where the arrival reward pays this step."""
@@ -266,9 +270,10 @@ class DifferentiatedReward(TeamRewardWrapper):
         c = self.reward_config
         if c.dr_team:
             return None
-        r_a, r_p, arrived = self._terms
+        r_a, r_p, arrived, changed = self._terms
         w1, w2 = c.dr_omega[:2]
-        own = w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
+        own = (w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
+               - c.dr_lane_change_cost * changed)
         return own + components["flow"] + components["safety"]
 
 
