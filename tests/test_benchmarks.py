@@ -36,3 +36,16 @@ def test_greedy_gap_reads_the_lane_change_mass_where_a_change_is_needed(tmp_path
     assert len(m["p_toward"]) > 0
     assert np.all((m["p_toward"] >= 0) & (m["p_toward"] + m["p_hold"] <= 1.0 + 1e-6))
     assert set(np.unique(m["argmax_toward"])) <= {0.0, 1.0}
+
+
+def test_learning_curve_evaluates_the_checkpoint_nearest_each_mark_and_the_final_model(tmp_path):
+    """A curve point labelled "episode 2" must be the model trained for about 2 episodes, and
+    the last point the run's final model, not a checkpoint before it."""
+    from test_training import run_train
+
+    from benchmarks.learning_curve import evaluated_models
+
+    run = run_train(tmp_path, "madqn", "dr", episodes=4)
+    picked = evaluated_models(run, every=2)
+    assert [episodes for episodes, _ in picked] == [2, 4]
+    assert picked[0][1].name.startswith("ep_0000002") and picked[-1][1].name == "final.safetensors"
