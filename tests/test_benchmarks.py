@@ -49,3 +49,19 @@ def test_learning_curve_evaluates_the_checkpoint_nearest_each_mark_and_the_final
     picked = evaluated_models(run, every=2)
     assert [episodes for episodes, _ in picked] == [2, 4]
     assert picked[0][1].name.startswith("ep_0000002") and picked[-1][1].name == "final.safetensors"
+
+
+def test_q_margins_reads_the_greedy_choice_between_changing_and_holding(tmp_path):
+    """q_margins' margin is positive exactly where the greedy action changes lanes: a wrong
+    sign would turn its diagnosis of weaving upside down."""
+    import numpy as np
+    from test_training import run_train
+
+    from benchmarks.q_margins import measure
+
+    run = run_train(tmp_path, "madqn", "dr", episodes=2)
+    m = measure(run, episodes=2, seed=3, model_name="final")
+    assert len(m["margin"]) > 0 and np.isfinite(m["margin"]).all()
+    assert set(np.unique(m["in_target"])) <= {0.0, 1.0}
+    assert ((m["margin"] > 0) == (m["greedy_change"] > 0)).all()
+    assert (m["q_scale"] >= np.abs(m["margin"]) / 2).all()  # a margin is a difference of two Qs
