@@ -12,7 +12,8 @@ checkpointed every ``--every`` episodes, with the arguments after ``--`` and tho
 gives its algorithm. A run already finished there is evaluated, not trained again, so a
 benchmark that stopped resumes by repeating its command. ``--runs`` evaluates run folders you
 already have instead (algorithm, reward and seed read from their ``config.yaml``). ``--jobs``
-trains that many runs at a time (speed only: each run is the run ``train.py`` makes alone).
+trains and evaluates that many runs at a time (speed only: each run is the run ``train.py``
+makes alone).
 
 Every checkpoint nearest a multiple of ``--every``, and the ``final`` model, is evaluated with
 the evaluation protocol (1 trial of ``--eval-episodes`` episodes on a seed of its own), greedy
@@ -26,10 +27,11 @@ success=<pct> min_success=<pct> lc_freq=<n> collisions_per_cav=<n>``.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import shlex
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,6 +84,14 @@ def evaluated_models(run: Path, every: int) -> list[tuple[int, Path]]:
             picked[nearest] = found[nearest]
     picked[final_episodes] = run / "final.safetensors"
     return sorted(picked.items())
+
+
+def train_and_evaluate(cmd: list[str] | None, run: Path, every: int, eval_episodes: int) -> list[dict]:
+    """One run's rows, in a worker process of its own: libsumo holds one simulation per
+    process, so evaluations run beside each other only in separate processes."""
+    if cmd is not None:
+        train(cmd, run)
+    return curve_rows(run, every, eval_episodes)
 
 
 def curve_rows(run: Path, every: int, eval_episodes: int) -> list[dict]:
@@ -181,7 +191,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=2000)
     parser.add_argument("--every", type=int, default=500, help="episodes between evaluated checkpoints")
     parser.add_argument("--eval-episodes", type=int, default=20)
-    parser.add_argument("--jobs", type=int, default=1, help="runs trained at a time (speed only)")
+    parser.add_argument("--jobs", type=int, default=1,
+                        help="runs trained and evaluated at a time (speed only)")
     parser.add_argument("--args", dest="algo_args", action="append", default=[],
                         help="ALGO=ARGUMENTS: train.py arguments for that algorithm's runs")
     parser.add_argument("--runs", type=Path, nargs="+", help="evaluate these run folders instead of training")
@@ -192,15 +203,18 @@ def main() -> None:
     # Before the first run, not after the last: a missing folder once cost 15 minutes of runs.
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if args.runs:
-        runs = args.runs
+        jobs = [(None, run) for run in args.runs]
     else:
         run_dir = args.out.parent / f"{args.out.name}_runs"
         run_dir.mkdir(exist_ok=True)
         jobs = [(train_command(a, r, s, args, extra, run_dir), run_dir / f"{a}_{r}_s{s}")
                 for a in args.algos for r in args.rewards for s in args.seeds]
-        with ThreadPoolExecutor(max(1, args.jobs)) as pool:
-            runs = list(pool.map(lambda job: train(*job), jobs))
-    rows = [row for run in runs for row in curve_rows(run, args.every, args.eval_episodes)]
+    runs = [run for _, run in jobs]
+    # spawn: a worker starts its own libsumo, never a copy of this process's state
+    with ProcessPoolExecutor(max(1, args.jobs), mp_context=multiprocessing.get_context("spawn")) as pool:
+        done = [pool.submit(train_and_evaluate, cmd, run, args.every, args.eval_episodes)
+                for cmd, run in jobs]
+        rows = [row for job in done for row in job.result()]
     frame = pd.DataFrame(rows)
     frame.attrs["eval_episodes"] = args.eval_episodes
     frame.to_csv(args.out.with_suffix(".csv"), index=False)
