@@ -1,5 +1,5 @@
-"""A learning check (slow): IPPO + DR at 50 % learns to change lanes, and its greedy policy
-beats the keep-lane reference by far, without collisions."""
+"""Learning checks (slow): IPPO + DR and MADQN + DR at 50 % learn to change lanes, and their
+greedy policies beat the keep-lane reference by far, without collisions or weaving."""
 
 from __future__ import annotations
 
@@ -24,4 +24,19 @@ def test_mappo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
     assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 20.0, (trained, keep)
     assert trained["avg_speed_mean"] >= keep["avg_speed_mean"] + 5.0  # it learned to accelerate
     assert trained["lc_freq_mean"] > 0.0
+    assert trained["collisions_per_cav_mean"] <= 0.05
+
+
+@pytest.mark.slow
+def test_madqn_dr_with_a_lane_change_cost_drives_without_weaving(tmp_path):
+    # 800 episodes: about 4 minutes here. Without the cost the greedy policy weaves (117-183
+    # lane changes per CAV-minute, docs/learning.md); SUMO's driver makes about 5.
+    argv = ["--algo", "madqn", "--episodes", "800", "--run-dir", str(tmp_path), "--run-name", "learn",
+            "--no-progress", "--set", "normalize_reward=true", "--set", "reward.dr_lane_change_cost=100"]
+    assert train.main(argv) == 0
+    trained = evaluate_run(tmp_path / "learn", trials=3, episodes=30, seed=500, show_progress=False)
+    keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=30,
+                              seed=500, show_progress=False)
+    assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 30.0, (trained, keep)
+    assert 0.0 < trained["lc_freq_mean"] <= 25.0, trained
     assert trained["collisions_per_cav_mean"] <= 0.05
