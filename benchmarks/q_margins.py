@@ -1,6 +1,6 @@
 """Why a greedy MADQN policy weaves: how far its Q-values set a lane change apart from holding.
 
-    python benchmarks/q_margins.py RUN [RUN ...] [--episodes 20] [--seed 2000] [--model best]
+    python benchmarks/q_margins.py RUN [RUN ...] [--episodes 20] [--seed 2000] [--model best|final|ep_NNNNNNN]
 
 Drives each MADQN run's model greedily and, at every decision of a CAV, reads the margin
 ``max Q(legal lane change) - max Q(hold)`` (positive: the arg-max changes lanes), with the
@@ -36,7 +36,11 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
     cfg = load_config(run)
     if cfg.algo != "madqn":
         raise SystemExit(f"{run}: q_margins reads MADQN's Q-network, not {cfg.algo!r}'s")
-    path = run / f"{model_name}.safetensors"
+    folder = run / "checkpoints" if model_name.startswith("ep_") else run
+    path = folder / f"{model_name}.safetensors"
+    if not path.is_file():
+        saved = sorted(p.stem for p in (run / "checkpoints").glob("ep_*.safetensors"))
+        raise SystemExit(f"{run}: no model {model_name!r}: allowed are best, final and {saved}")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
                          decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
@@ -76,7 +80,8 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2000)
-    parser.add_argument("--model", default="best", choices=("best", "final"))
+    parser.add_argument("--model", default="best",
+                        help="best, final or a checkpoint's name (ep_0000756)")
     args = parser.parse_args()
     th.set_num_threads(1)
     for run in args.runs:
