@@ -29,7 +29,7 @@ def test_mappo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
 
 @pytest.mark.slow
 def test_madqn_dr_with_a_lane_change_cost_drives_without_weaving(tmp_path):
-    # 800 episodes: about 4 minutes here. Without the cost the greedy policy weaves (117-183
+    # 800 episodes: about 6 minutes here. Without the cost the greedy policy weaves (117-183
     # lane changes per CAV-minute, docs/learning.md); SUMO's driver makes about 5.
     argv = ["--algo", "madqn", "--episodes", "800", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress", "--set", "normalize_reward=true", "--set", "reward.dr_lane_change_cost=100"]
