@@ -124,7 +124,8 @@ class RewardConfig:
         if self.dr_road_length is not None and self.dr_road_length <= 0:
             raise ValueError(f"dr_road_length={self.dr_road_length!r} must be > 0 or None")
         if self.dr_lane_change_cost < 0:
-            raise ValueError(f"dr_lane_change_cost={self.dr_lane_change_cost!r} must be >= 0 (a cost per lane change)")
+            raise ValueError(f"dr_lane_change_cost={self.dr_lane_change_cost!r} must be >= 0 "
+                             "(a cost per lane change)")
         for name in ("dr_keep_speed", "dr_arrival_zone", "dr_arrival_min_speed", "dr_headway"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
