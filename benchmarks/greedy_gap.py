@@ -25,11 +25,7 @@ import torch as th
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sb3_diffrew.algos import default_hyperparams, make_algo_env  # noqa: E402
-from sb3_diffrew.evaluation import load_checked_model  # noqa: E402
-from sb3_diffrew.run import load_config, load_sidecar  # noqa: E402
-
-TARGET = {0: (3, 3), 1: (1, 2), 2: (0, 0)}  # goal one-hot index (left, straight, right) -> lanes
+from benchmarks.greedy_drive import drive, open_model, seat_lane  # noqa: E402
 
 
 def toward_actions(direction: int) -> list[int]:
@@ -38,40 +34,26 @@ def toward_actions(direction: int) -> list[int]:
 
 
 def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, np.ndarray]:
-    cfg = load_config(run)
-    path = run / f"{model_name}.safetensors"
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False)
-    model = load_checked_model(cfg, path, venv)
-    n_lanes = cfg.scenario.n_lanes
+    cfg, venv, model = open_model(run, model_name)
     rows: dict[str, list] = {"p_toward": [], "p_hold": [], "argmax_toward": [], "x": []}
-    venv.seed(seed)
-    obs = venv.reset()
-    done_episodes = 0
-    try:
-        while done_episodes < episodes:
-            masks = venv.action_masks()
-            with th.no_grad():
-                dist = model.policy.get_distribution(th.as_tensor(obs), action_masks=masks)
-                probs = dist.distribution.probs.numpy()
-            for i in np.flatnonzero(masks.sum(axis=1) > 1):  # occupied seats
-                lane = int(round(obs[i, 1] * (n_lanes - 1)))
-                lo, hi = TARGET[int(np.argmax(obs[i, 4:7]))]
-                if lo <= lane <= hi:
-                    continue
-                toward = toward_actions(1 if lane < lo else -1)
-                rows["p_toward"].append(float(probs[i, toward].sum()))
-                rows["p_hold"].append(float(probs[i, 3:6].sum()))
-                rows["argmax_toward"].append(int(np.argmax(probs[i])) in toward)
-                rows["x"].append(float(obs[i, 0]))
-            actions = probs.argmax(axis=1)
-            obs, _, _, infos = venv.step(actions)
-            done_episodes += sum("episode_metrics" in info for info in infos)
-    finally:
-        venv.close()
+
+    def decide(obs: np.ndarray) -> np.ndarray:
+        masks = venv.action_masks()
+        with th.no_grad():
+            dist = model.policy.get_distribution(th.as_tensor(obs), action_masks=masks)
+            probs = dist.distribution.probs.numpy()
+        for i in np.flatnonzero(masks.sum(axis=1) > 1):  # occupied seats
+            lane, (lo, hi) = seat_lane(cfg, obs[i])
+            if lo <= lane <= hi:
+                continue
+            toward = toward_actions(1 if lane < lo else -1)
+            rows["p_toward"].append(float(probs[i, toward].sum()))
+            rows["p_hold"].append(float(probs[i, 3:6].sum()))
+            rows["argmax_toward"].append(int(np.argmax(probs[i])) in toward)
+            rows["x"].append(float(obs[i, 0]))
+        return probs.argmax(axis=1)
+
+    drive(venv, episodes, seed, decide)
     return {k: np.asarray(v, dtype=float) for k, v in rows.items()}
 
 
@@ -80,7 +62,8 @@ def main() -> None:
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2000)
-    parser.add_argument("--model", default="best", choices=("best", "final"))
+    parser.add_argument("--model", default="best",
+                        help="best, final or a checkpoint's name (ep_0000756)")
     args = parser.parse_args()
     th.set_num_threads(1)
     for run in args.runs:

@@ -24,54 +24,36 @@ import torch as th
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.greedy_gap import TARGET  # noqa: E402
-from sb3_diffrew.algos import default_hyperparams, make_algo_env  # noqa: E402
-from sb3_diffrew.evaluation import load_checked_model  # noqa: E402
-from sb3_diffrew.run import load_config, load_sidecar  # noqa: E402
+from benchmarks.greedy_drive import drive, open_model, seat_lane  # noqa: E402
 
 HOLD = [3, 4, 5]  # a = 3 * lat + lon; lat 1 keeps the lane
 
 
 def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, np.ndarray]:
-    cfg = load_config(run)
+    cfg, venv, model = open_model(run, model_name)
     if cfg.algo != "madqn":
-        raise SystemExit(f"{run}: q_margins reads MADQN's Q-network, not {cfg.algo!r}'s")
-    folder = run / "checkpoints" if model_name.startswith("ep_") else run
-    path = folder / f"{model_name}.safetensors"
-    if not path.is_file():
-        saved = sorted(p.stem for p in (run / "checkpoints").glob("ep_*.safetensors"))
-        raise SystemExit(f"{run}: no model {model_name!r}: allowed are best, final and {saved}")
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False)
-    model = load_checked_model(cfg, path, venv)
-    n_actions, n_lanes = int(venv.action_space.n), cfg.scenario.n_lanes
-    rows: dict[str, list] = {"margin": [], "q_scale": [], "in_target": [], "greedy_change": []}
-    venv.seed(seed)
-    obs = venv.reset()
-    done_episodes = 0
-    try:
-        while done_episodes < episodes:
-            with th.no_grad():
-                q = model.q_net(th.as_tensor(obs)).numpy()
-            masks = obs[:, -n_actions:] > 0.5
-            actions = np.argmax(np.where(masks, q, -np.inf), axis=1)
-            for i in np.flatnonzero(masks.sum(axis=1) > 1):  # occupied seats
-                changes = [a for a in range(n_actions) if a not in HOLD and masks[i, a]]
-                if not changes:
-                    continue
-                lane = int(round(obs[i, 1] * (n_lanes - 1)))
-                lo, hi = TARGET[int(np.argmax(obs[i, 4:7]))]
-                rows["margin"].append(float(q[i, changes].max() - q[i, HOLD].max()))
-                rows["q_scale"].append(float(np.abs(q[i, masks[i]]).max()))
-                rows["in_target"].append(lo <= lane <= hi)
-                rows["greedy_change"].append(int(actions[i]) not in HOLD)
-            obs, _, _, infos = venv.step(actions)
-            done_episodes += sum("episode_metrics" in info for info in infos)
-    finally:
         venv.close()
+        raise SystemExit(f"{run}: q_margins reads MADQN's Q-network, not {cfg.algo!r}'s")
+    n_actions = int(venv.action_space.n)
+    rows: dict[str, list] = {"margin": [], "q_scale": [], "in_target": [], "greedy_change": []}
+
+    def decide(obs: np.ndarray) -> np.ndarray:
+        with th.no_grad():
+            q = model.q_net(th.as_tensor(obs)).numpy()
+        masks = obs[:, -n_actions:] > 0.5
+        actions = np.argmax(np.where(masks, q, -np.inf), axis=1)
+        for i in np.flatnonzero(masks.sum(axis=1) > 1):  # occupied seats
+            changes = [a for a in range(n_actions) if a not in HOLD and masks[i, a]]
+            if not changes:
+                continue
+            lane, (lo, hi) = seat_lane(cfg, obs[i])
+            rows["margin"].append(float(q[i, changes].max() - q[i, HOLD].max()))
+            rows["q_scale"].append(float(np.abs(q[i, masks[i]]).max()))
+            rows["in_target"].append(lo <= lane <= hi)
+            rows["greedy_change"].append(int(actions[i]) not in HOLD)
+        return actions
+
+    drive(venv, episodes, seed, decide)
     return {k: np.asarray(v, dtype=float) for k, v in rows.items()}
 
 

@@ -1,0 +1,54 @@
+"""Shared by the greedy-policy probes (``greedy_gap.py``, ``q_margins.py``): open a run's model
+on one env copy in this process, and drive it until enough episodes have ended."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sb3_diffrew.algos import default_hyperparams, make_algo_env  # noqa: E402
+from sb3_diffrew.evaluation import load_checked_model  # noqa: E402
+from sb3_diffrew.run import RunConfig, load_config, load_sidecar  # noqa: E402
+
+TARGET = {0: (3, 3), 1: (1, 2), 2: (0, 0)}  # goal one-hot index (left, straight, right) -> lanes
+
+
+def open_model(run: Path, model_name: str):
+    """(config, VecEnv, model) for ``best``, ``final`` or a checkpoint's name (``ep_0000756``)."""
+    cfg = load_config(run)
+    folder = run / "checkpoints" if model_name.startswith("ep_") else run
+    path = folder / f"{model_name}.safetensors"
+    if not path.is_file():
+        saved = sorted(p.stem for p in (run / "checkpoints").glob("ep_*.safetensors"))
+        raise SystemExit(f"{run}: no model {model_name!r}: allowed are best, final and {saved}")
+    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
+                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
+                         training=False)
+    return cfg, venv, load_checked_model(cfg, path, venv)
+
+
+def drive(venv, episodes: int, seed: int, decide: Callable[[np.ndarray], np.ndarray]) -> None:
+    """Step ``decide(obs) -> actions`` until ``episodes`` episodes ended; closes the VecEnv."""
+    venv.seed(seed)
+    obs = venv.reset()
+    done_episodes = 0
+    try:
+        while done_episodes < episodes:
+            obs, _, _, infos = venv.step(decide(obs))
+            done_episodes += sum("episode_metrics" in info for info in infos)
+    finally:
+        venv.close()
+
+
+def seat_lane(cfg: RunConfig, obs_row: np.ndarray) -> tuple[int, tuple[int, int]]:
+    """A seat's lane and its target lanes, read from its observation."""
+    lane = int(round(obs_row[1] * (cfg.scenario.n_lanes - 1)))
+    return lane, TARGET[int(np.argmax(obs_row[4:7]))]
