@@ -3,6 +3,7 @@ on one env copy in this process, and drive it until enough episodes have ended."
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -52,3 +53,14 @@ def seat_lane(cfg: RunConfig, obs_row: np.ndarray) -> tuple[int, tuple[int, int]
     """A seat's lane and its target lanes, read from its observation."""
     lane = int(round(obs_row[1] * (cfg.scenario.n_lanes - 1)))
     return lane, TARGET[int(np.argmax(obs_row[4:7]))]
+
+
+def probe_arguments(description: str) -> argparse.Namespace:
+    """The probes' command line: runs, episodes, seed, model."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=2000)
+    parser.add_argument("--model", default="best",
+                        help="best, final or a checkpoint's name (ep_0000756)")
+    return parser.parse_args()

@@ -15,7 +15,6 @@ sampled_change_within_2s=<p>`` and the same by quarter of the road.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -25,7 +24,7 @@ import torch as th
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.greedy_drive import drive, open_model, seat_lane  # noqa: E402
+from benchmarks.greedy_drive import drive, open_model, probe_arguments, seat_lane  # noqa: E402
 
 
 def toward_actions(direction: int) -> list[int]:
@@ -58,13 +57,7 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", type=Path)
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=2000)
-    parser.add_argument("--model", default="best",
-                        help="best, final or a checkpoint's name (ep_0000756)")
-    args = parser.parse_args()
+    args = probe_arguments(__doc__.splitlines()[0])
     th.set_num_threads(1)
     for run in args.runs:
         m = measure(run, args.episodes, args.seed, args.model)
