@@ -13,9 +13,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sb3_diffrew.algos import default_hyperparams, make_algo_env  # noqa: E402
-from sb3_diffrew.evaluation import load_checked_model  # noqa: E402
-from sb3_diffrew.run import RunConfig, load_config, load_sidecar  # noqa: E402
+from sb3_diffrew.evaluation import open_model as open_run_model  # noqa: E402
+from sb3_diffrew.run import RunConfig, load_config  # noqa: E402
 
 TARGET = {0: (3, 3), 1: (1, 2), 2: (0, 0)}  # goal one-hot index (left, straight, right) -> lanes
 
@@ -28,12 +27,8 @@ def open_model(run: Path, model_name: str):
     if not path.is_file():
         saved = sorted(p.stem for p in (run / "checkpoints").glob("ep_*.safetensors"))
         raise SystemExit(f"{run}: no model {model_name!r}: allowed are best, final and {saved}")
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False)
-    return cfg, venv, load_checked_model(cfg, path, venv)
+    venv, model = open_run_model(cfg, path)
+    return cfg, venv, model
 
 
 def drive(venv, episodes: int, seed: int, decide: Callable[[np.ndarray], np.ndarray]) -> None:

@@ -82,6 +82,22 @@ def load_checked_model(cfg: RunConfig, path: Path, venv):
     return model
 
 
+def open_model(cfg: RunConfig, path: Path, env_cfg: HighwayConfig | None = None):
+    """(VecEnv, model): the model at ``path`` on one env copy in this process, as it drives in
+    evaluation (``env_cfg``: another scenario than the run's own). The VecEnv is closed if the
+    model cannot be loaded."""
+    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    venv = make_algo_env(cfg.algo, hp, cfg.scenario if env_cfg is None else env_cfg, cfg.reward,
+                         cfg.reward_settings, 1, cfg.n_seats, env_in_learner=True,
+                         reward_state=load_sidecar(path).get("reward_state"), training=False,
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
+    try:
+        return venv, load_checked_model(cfg, path, venv)
+    except CheckpointError:
+        venv.close()
+        raise
+
+
 @dataclass
 class TrialResult:
     metrics: dict[str, float]
@@ -166,15 +182,7 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
     elif recordings:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
-                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False, decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
-    try:
-        model = load_checked_model(cfg, path, venv)
-    except CheckpointError:
-        venv.close()
-        raise
+    venv, model = open_model(cfg, path, env_cfg)
     frames = [] if recordings else None
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)

@@ -26,9 +26,9 @@ import gymnasium as gym
 import torch as th
 from gymnasium import spaces
 
-from .algos import RMSPROP, default_hyperparams, make_algo_env
-from .evaluation import CheckpointError, load_checked_model
-from .run import check_no_symlinks, load_config, load_sidecar, named_model, validate_loaded
+from .algos import RMSPROP, default_hyperparams
+from .evaluation import CheckpointError, open_model
+from .run import check_no_symlinks, load_config, named_model, validate_loaded
 
 EXPORTABLE = ("ippo", "madqn")
 
@@ -47,14 +47,8 @@ def stock_model(run: Path, model_name: str = "best"):
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    venv = make_algo_env(cfg.algo, hp, cfg.scenario, cfg.reward, cfg.reward_settings, 1, cfg.n_seats,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
-                         env_in_learner=True, reward_state=load_sidecar(path).get("reward_state"),
-                         training=False)
-    try:
-        ours = load_checked_model(cfg, path, venv)
-    finally:
-        venv.close()
+    venv, ours = open_model(cfg, path)
+    venv.close()
     kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
     if cfg.algo == "ippo":
         stock = MaskablePPO("MlpPolicy", _Spaces(ours.observation_space, ours.action_space),

@@ -11,7 +11,7 @@ from sb3_diffrew.evaluation import evaluate_reference, evaluate_run
 
 
 @pytest.mark.slow
-def test_mappo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
+def test_ippo_dr_greedy_policy_beats_keeping_the_lane(tmp_path):
     # 1200 episodes: about 2.5 minutes here; the main job trains longer (README).
     argv = ["--algo", "ippo", "--episodes", "1200", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress"]

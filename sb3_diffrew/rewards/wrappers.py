@@ -227,7 +227,8 @@ class DifferentiatedReward(TeamRewardWrapper):
         r_flow = (flow_sum if c.dr_flow == "sum" else
                   flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
-        changed = np.abs(record["lane_change"]) > 0
+        # only computed when it is paid: this runs on every env step
+        changed = np.abs(record["lane_change"]) > 0 if c.dr_lane_change_cost else None
         self._terms = (r_a, r_p, arrived, changed)  # each CAV's own terms, for per-CAV credit
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         components = {
@@ -272,8 +273,9 @@ class DifferentiatedReward(TeamRewardWrapper):
             return None
         r_a, r_p, arrived, changed = self._terms
         w1, w2 = c.dr_omega[:2]
-        own = (w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
-               - c.dr_lane_change_cost * changed)
+        own = w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
+        if changed is not None:
+            own = own - c.dr_lane_change_cost * changed
         return own + components["flow"] + components["safety"]
 
 
