@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
+import torch as th
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -31,8 +32,10 @@ def open_model(run: Path, model_name: str):
     return cfg, venv, model
 
 
-def drive(venv, episodes: int, seed: int, decide: Callable[[np.ndarray], np.ndarray]) -> None:
-    """Step ``decide(obs) -> actions`` until ``episodes`` episodes ended; closes the VecEnv."""
+def drive(venv, episodes: int, seed: int, decide: Callable[[np.ndarray], np.ndarray],
+          rows: dict[str, list]) -> dict[str, np.ndarray]:
+    """Step ``decide(obs) -> actions`` until ``episodes`` episodes ended, then close the VecEnv;
+    returns ``rows`` (what ``decide`` recorded, a list per name) as float arrays."""
     venv.seed(seed)
     obs = venv.reset()
     done_episodes = 0
@@ -42,6 +45,7 @@ def drive(venv, episodes: int, seed: int, decide: Callable[[np.ndarray], np.ndar
             done_episodes += sum("episode_metrics" in info for info in infos)
     finally:
         venv.close()
+    return {k: np.asarray(v, dtype=float) for k, v in rows.items()}
 
 
 def seat_lane(cfg: RunConfig, obs_row: np.ndarray) -> tuple[int, tuple[int, int]]:
@@ -50,12 +54,17 @@ def seat_lane(cfg: RunConfig, obs_row: np.ndarray) -> tuple[int, tuple[int, int]
     return lane, TARGET[int(np.argmax(obs_row[4:7]))]
 
 
-def probe_arguments(description: str) -> argparse.Namespace:
-    """The probes' command line: runs, episodes, seed, model."""
+def probe_runs(description: str, measure: Callable[..., dict[str, np.ndarray]]
+               ) -> Iterator[tuple[Path, argparse.Namespace, dict[str, np.ndarray]]]:
+    """The probes' command line (runs, episodes, seed, model): (run, arguments,
+    ``measure(run, episodes, seed, model)``) for each run given."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("runs", nargs="+", type=Path)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=2000)
     parser.add_argument("--model", default="best",
                         help="best, final or a checkpoint's name (ep_0000756)")
-    return parser.parse_args()
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    for run in args.runs:
+        yield run, args, measure(run, args.episodes, args.seed, args.model)

@@ -24,7 +24,7 @@ import torch as th
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.greedy_drive import drive, open_model, probe_arguments, seat_lane  # noqa: E402
+from benchmarks.greedy_drive import drive, open_model, probe_runs, seat_lane  # noqa: E402
 
 
 def toward_actions(direction: int) -> list[int]:
@@ -52,15 +52,11 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
             rows["x"].append(float(obs[i, 0]))
         return probs.argmax(axis=1)
 
-    drive(venv, episodes, seed, decide)
-    return {k: np.asarray(v, dtype=float) for k, v in rows.items()}
+    return drive(venv, episodes, seed, decide, rows)
 
 
 def main() -> None:
-    args = probe_arguments(__doc__.splitlines()[0])
-    th.set_num_threads(1)
-    for run in args.runs:
-        m = measure(run, args.episodes, args.seed, args.model)
+    for run, args, m in probe_runs(__doc__.splitlines()[0], measure):
         p = m["p_toward"]
         if not len(p):
             print(f"run={run.name} decisions=0")

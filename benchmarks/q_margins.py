@@ -23,7 +23,7 @@ import torch as th
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.greedy_drive import drive, open_model, probe_arguments, seat_lane  # noqa: E402
+from benchmarks.greedy_drive import drive, open_model, probe_runs, seat_lane  # noqa: E402
 
 HOLD = [3, 4, 5]  # a = 3 * lat + lon; lat 1 keeps the lane
 
@@ -52,15 +52,11 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
             rows["greedy_change"].append(int(actions[i]) not in HOLD)
         return actions
 
-    drive(venv, episodes, seed, decide)
-    return {k: np.asarray(v, dtype=float) for k, v in rows.items()}
+    return drive(venv, episodes, seed, decide, rows)
 
 
 def main() -> None:
-    args = probe_arguments(__doc__.splitlines()[0])
-    th.set_num_threads(1)
-    for run in args.runs:
-        m = measure(run, args.episodes, args.seed, args.model)
+    for run, args, m in probe_runs(__doc__.splitlines()[0], measure):
         for where, sel in (("in_target", m["in_target"] > 0), ("outside", m["in_target"] == 0)):
             margin = m["margin"][sel]
             if not len(margin):
