@@ -1,5 +1,6 @@
-"""Learning checks (slow): IPPO + DR and MADQN + DR at 50 % learn to change lanes, and their
-greedy policies beat the keep-lane reference by far, without collisions or weaving."""
+"""Learning checks (slow): IPPO, MADQN and QMIX + DR at 50 % learn to change lanes, and their
+greedy policies beat the keep-lane reference by far; IPPO's and MADQN's without colliding or
+weaving."""
 
 from __future__ import annotations
 
@@ -40,3 +41,21 @@ def test_madqn_dr_with_a_lane_change_cost_drives_without_weaving(tmp_path):
     assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 30.0, (trained, keep)
     assert 0.0 < trained["lc_freq_mean"] <= 25.0, trained
     assert trained["collisions_per_cav_mean"] <= 0.05
+
+
+@pytest.mark.slow
+def test_qmix_dr_with_a_lane_change_cost_beats_keeping_the_lane(tmp_path):
+    # 1000 episodes: 17 minutes here beside two other runs. QMIX takes off later than MADQN (docs/learning.md:
+    # 90-96 % greedy by 2000-3000 episodes), so at 1000 the margin is smaller and its
+    # collisions are still falling.
+    argv = ["--algo", "qmix", "--episodes", "1000", "--run-dir", str(tmp_path), "--run-name", "learn",
+            "--no-progress", "--update-threads", "1", "--set", "normalize_reward=true",
+            "--set", "reward.dr_lane_change_cost=100"]
+    assert train.main(argv) == 0
+    trained = evaluate_run(tmp_path / "learn", trials=3, episodes=30, seed=500, show_progress=False)
+    keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=30,
+                              seed=500, show_progress=False)
+    assert trained["success_rate_mean"] >= keep["success_rate_mean"] + 10.0, (trained, keep)
+    assert trained["avg_speed_mean"] >= keep["avg_speed_mean"] + 5.0
+    assert 0.0 < trained["lc_freq_mean"] <= 25.0, trained
+    assert trained["collisions_per_cav_mean"] <= 0.25, trained
