@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sb3_diffrew.evaluation import open_model as open_run_model  # noqa: E402
-from sb3_diffrew.run import RunConfig, load_config  # noqa: E402
+from sb3_diffrew.run import RunConfig, load_config, validate_loaded  # noqa: E402
 
 TARGET = {0: (3, 3), 1: (1, 2), 2: (0, 0)}  # goal one-hot index (left, straight, right) -> lanes
 
@@ -23,6 +23,7 @@ TARGET = {0: (3, 3), 1: (1, 2), 2: (0, 0)}  # goal one-hot index (left, straight
 def open_model(run: Path, model_name: str):
     """(config, VecEnv, model) for ``best``, ``final`` or a checkpoint's name (``ep_0000756``)."""
     cfg = load_config(run)
+    validate_loaded(cfg, run)  # as evaluate.py checks a run before driving it
     folder = run / "checkpoints" if model_name.startswith("ep_") else run
     path = folder / f"{model_name}.safetensors"
     if not path.is_file():

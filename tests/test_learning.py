@@ -45,9 +45,9 @@ def test_madqn_dr_with_a_lane_change_cost_drives_without_weaving(tmp_path):
 
 @pytest.mark.slow
 def test_qmix_dr_with_a_lane_change_cost_beats_keeping_the_lane(tmp_path):
-    # 1000 episodes: 17 minutes here beside two other runs. QMIX takes off later than MADQN (docs/learning.md:
-    # 90-96 % greedy by 2000-3000 episodes), so at 1000 the margin is smaller and its
-    # collisions are still falling.
+    # 1000 episodes: 17 minutes here beside two other runs. QMIX takes off later than MADQN
+    # (docs/learning.md: 90-96 % greedy by 2000-3000 episodes), so at 1000 the margin is
+    # smaller and its collisions are still falling.
     argv = ["--algo", "qmix", "--episodes", "1000", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress", "--update-threads", "1", "--set", "normalize_reward=true",
             "--set", "reward.dr_lane_change_cost=100"]
