@@ -65,3 +65,19 @@ def test_q_margins_reads_the_greedy_choice_between_changing_and_holding(tmp_path
     assert set(np.unique(m["in_target"])) <= {0.0, 1.0}
     assert ((m["margin"] > 0) == (m["greedy_change"] > 0)).all()
     assert (m["q_scale"] >= np.abs(m["margin"]) / 2).all()  # a margin is a difference of two Qs
+
+
+def test_collisions_reads_sumos_collisions_of_a_barely_trained_policy(tmp_path):
+    """collisions.py's account comes from SUMO's own list: a barely trained policy collides
+    (a probe that read nothing would call it safe), and every record is a real pair."""
+    import numpy as np
+    from test_training import run_train
+
+    from benchmarks.collisions import measure
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    m = measure(run, episodes=4, seed=3, model_name="final")
+    assert len(m["rear_end"]) > 0
+    assert np.all(m["cav_collider"] + m["cav_victim"] >= 1)  # the env's collisions involve a CAV
+    assert np.all((m["collider_speed"] >= 0) & (m["victim_speed"] >= 0))
+    assert np.all((m["collider_lc_age"] >= 0) & (m["victim_lc_age"] >= 0))
