@@ -64,8 +64,8 @@ def main() -> None:
     for run, args, m in probe_runs(__doc__.splitlines()[0], measure):
         n = len(m["rear_end"])
         for i in range(n):
-            who = lambda cav: "cav" if cav else "hdv"  # noqa: E731
-            print(f"  {who(m['cav_collider'][i])} -> {who(m['cav_victim'][i])} "
+            collider, victim = ("cav" if m[key][i] else "hdv" for key in ("cav_collider", "cav_victim"))
+            print(f"  {collider} -> {victim} "
                   f"{'rear-end' if m['rear_end'][i] else 'side'} "
                   f"speeds {m['collider_speed'][i]:.1f} -> {m['victim_speed'][i]:.1f} m/s, "
                   f"lane changes {min(m['collider_lc_age'][i], 999):.0f} / "
