@@ -9,8 +9,9 @@ episodes, for each algorithm and GR, CR and DR, over seeds, with greedy and samp
 
 Each (algorithm, reward, seed) is one ``train.py`` run in ``<out>_runs/<algo>_<reward>_s<seed>``,
 checkpointed every ``--every`` episodes, with the arguments after ``--`` and those ``--args``
-gives its algorithm. A run already finished there is evaluated, not trained again, so a
-benchmark that stopped resumes by repeating its command. ``--runs`` evaluates run folders you
+gives its algorithm. A run already finished there is evaluated, not trained again, and each
+model's rows are kept in the run folder as they are evaluated (``curve_e<eval-episodes>.csv``),
+so a benchmark that stopped resumes by repeating its command. ``--runs`` evaluates run folders you
 already have instead (algorithm, reward and seed read from their ``config.yaml``). ``--jobs``
 trains and evaluates that many runs at a time (speed only: each run is the run ``train.py``
 makes alone).
@@ -95,15 +96,24 @@ def train_and_evaluate(cmd: list[str] | None, run: Path, every: int, eval_episod
 
 
 def curve_rows(run: Path, every: int, eval_episodes: int) -> list[dict]:
+    """The run's rows, each model's written to ``<run>/curve_e<eval_episodes>.csv`` as soon as
+    it is evaluated: a benchmark cut off keeps what it had and repeating it goes on from there."""
     cfg = load_config(run)
-    rows = []
+    cache = run / f"curve_e{eval_episodes}.csv"
+    done = pd.read_csv(cache) if cache.exists() else pd.DataFrame()
     for episodes, model in evaluated_models(run, every):
+        if not done.empty and (done["episodes"] == episodes).any():
+            continue
+        rows = []
         for mode in ("greedy", "stochastic"):
             row = evaluate_run(model, trials=1, episodes=eval_episodes, seed=EVAL_SEED + cfg.seed,
                                show_progress=False, deterministic=mode == "greedy")
             rows.append({"algo": cfg.algo, "reward": cfg.reward, "seed": cfg.seed, "episodes": episodes,
                          "mode": mode, **{key: row[key] for key, _ in METRICS}})
-    return rows
+        done = pd.concat([done, pd.DataFrame(rows)], ignore_index=True)
+        done.to_csv(cache, index=False)
+    wanted = {episodes for episodes, _ in evaluated_models(run, every)}
+    return done[done["episodes"].isin(wanted)].sort_values(["episodes", "mode"]).to_dict("records")
 
 
 def reference_rows(runs: list[Path], eval_episodes: int) -> list[dict]:

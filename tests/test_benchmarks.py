@@ -81,3 +81,17 @@ def test_collisions_reads_sumos_collisions_of_a_barely_trained_policy(tmp_path):
     assert np.all(m["cav_collider"] + m["cav_victim"] >= 1)  # the env's collisions involve a CAV
     assert np.all((m["collider_speed"] >= 0) & (m["victim_speed"] >= 0))
     assert np.all((m["collider_lc_age"] >= 0) & (m["victim_lc_age"] >= 0))
+
+
+def test_learning_curve_keeps_each_evaluated_model_so_a_repeat_goes_on_from_there(tmp_path):
+    """A benchmark cut off mid-evaluation must not lose what it evaluated: repeating it reads
+    the kept rows (here the final model is gone, so evaluating it again would fail)."""
+    from test_training import run_train
+
+    from benchmarks.learning_curve import curve_rows
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    first = curve_rows(run, every=2, eval_episodes=1)
+    assert [(r["episodes"], r["mode"]) for r in first] == [(2, "greedy"), (2, "stochastic")]
+    (run / "final.safetensors").unlink()
+    assert curve_rows(run, every=2, eval_episodes=1) == first
