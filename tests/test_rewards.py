@@ -226,6 +226,27 @@ def test_lane_change_cost_charges_each_change_and_is_absent_in_the_papers_dr(emp
     assert "lane_change" not in infos[mover]["reward_components"]
 
 
+def test_lane_change_cost_not_toward_charges_only_changes_that_gain_nothing(empty_road):
+    """``not_toward`` must leave the changes a CAV needs free (a right-exit CAV moving right)
+    and charge those that leave a target lane (a straight CAV moving from lane 1 to 0)."""
+    base = empty_road
+    cost = 20.0
+    env = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost,
+                                                   dr_lane_change_cost_on="not_toward"))
+    base.add_vehicle(True, "right", 1, 40.0, 15.0)
+    base.add_vehicle(True, "straight", 1, 120.0, 15.0)
+    env.step({})
+    needed, leaving = base.agents
+    _, _, _, _, infos = env.step({needed: 1, leaving: 1})  # both change to the right
+    assert base.step_record["lane_change"].tolist() == [-1, -1]
+    assert infos[needed]["reward_components"]["lane_change"] == pytest.approx(-cost / 2)  # one of two
+    everything = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost))
+    _, _, _, _, infos = everything.step({needed: 7, leaving: 7})  # both back to the left
+    assert infos[needed]["reward_components"]["lane_change"] == pytest.approx(-cost)
+    with pytest.raises(ValueError, match="dr_lane_change_cost_on"):
+        RewardConfig(dr_lane_change_cost_on="toward")
+
+
 def test_negative_lane_change_cost_is_refused():
     with pytest.raises(ValueError, match="dr_lane_change_cost"):
         RewardConfig(dr_lane_change_cost=-1.0)

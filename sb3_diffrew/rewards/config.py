@@ -14,6 +14,7 @@ DR_NORMS = ("mean", "n+1")
 DR_SAFETY = ("collision", "headway", "none")
 DR_ARRIVALS = ("once", "zone", "none")
 DR_SPEED_REFERENCES = ("post", "prev")
+DR_LANE_CHANGE_COSTED = ("all", "not_toward")
 DR_ARRIVAL_LANES = ("post", "pre")
 
 
@@ -98,6 +99,10 @@ class RewardConfig:
     pays for a move toward a target lane, but a change that gains nothing costs nothing, so a
     value method's greedy policy is indifferent between holding and weaving; this breaks the
     tie (docs/learning.md)."""
+    dr_lane_change_cost_on: str = "all"
+    """Which lane changes ``dr_lane_change_cost`` charges: ``all``, or ``not_toward``: only
+    those that do not bring the CAV closer to its target lanes (leaving them, moving further
+    away, or moving between them), so the changes a CAV needs stay free to explore."""
     dr_team: bool = True
     """True (the paper): every CAV gets the team reward mean_i(w1 r_a + w2 r_p) + shared terms.
     False (beyond the paper): per-CAV credit, each CAV gets its own w1 r_a + w2 r_p and its own
@@ -133,6 +138,7 @@ class RewardConfig:
             raise ValueError(f"dr_flow_norm={self.dr_flow_norm!r} must be > 0 m/s or None")
         for name, allowed in (("dr_arrival_mode", DR_ARRIVALS), ("dr_arrival_lane", DR_ARRIVAL_LANES),
                               ("dr_keep_speed_on", DR_SPEED_REFERENCES),
+                              ("dr_lane_change_cost_on", DR_LANE_CHANGE_COSTED),
                               ("dr_flow", DR_FLOWS), ("dr_norm", DR_NORMS), ("dr_safety", DR_SAFETY)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is unknown: allowed are {allowed}")

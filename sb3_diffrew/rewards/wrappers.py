@@ -228,7 +228,7 @@ class DifferentiatedReward(TeamRewardWrapper):
                   flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
         # only computed when it is paid: this runs on every env step
-        changed = np.abs(record["lane_change"]) > 0 if c.dr_lane_change_cost else None
+        changed = self._costed_changes(record) if c.dr_lane_change_cost else None
         self._terms = (r_a, r_p, arrived, changed)  # each CAV's own terms, for per-CAV credit
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         components = {
@@ -242,6 +242,17 @@ class DifferentiatedReward(TeamRewardWrapper):
         if c.dr_lane_change_cost:  # absent at 0, so the paper's DR logs what it always did
             components["lane_change"] = -c.dr_lane_change_cost * float(changed.sum()) / per_cav
         return components
+
+    def _costed_changes(self, record: dict[str, Any]) -> np.ndarray:
+        """Per CAV: whether this step's lane change is one ``dr_lane_change_cost`` charges."""
+        changed = record["lane_change"] != 0
+        if self.reward_config.dr_lane_change_cost_on == "all":
+            return changed
+        lo, hi = self._target_lo[record["goal"]], self._target_hi[record["goal"]]
+        before, after = record["lane_prev"], record["lane_prev"] + record["lane_change"]
+        off_before = np.maximum(lo - before, 0) + np.maximum(before - hi, 0)
+        off_after = np.maximum(lo - after, 0) + np.maximum(after - hi, 0)
+        return changed & (off_after >= off_before)
 
     def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
         """Per CAV: 1 where the arrival reward pays this step."""
