@@ -12,7 +12,14 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 
-from .algos import build_model, default_hyperparams, load_model_file, make_algo_env, resolved_schedule
+from .algos import (
+    build_model,
+    default_hyperparams,
+    load_model_file,
+    make_algo_env,
+    per_decision,
+    resolved_schedule,
+)
 from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, VideoRecorder
 from .centering import VecReturnScaling, VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
@@ -58,9 +65,10 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     run_dir = Path(run_dir)
     env_cfg = cfg.scenario
     device = resolve_device(cfg.device)
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    given = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
     decisions = cfg.decisions_per_episode
-    cfg.schedule = resolved_schedule(cfg.algo, hp, decisions, cfg.n_envs)
+    cfg.schedule = resolved_schedule(cfg.algo, given, decisions, cfg.n_envs, cfg.decision_interval)
+    hp = per_decision(given, cfg.decision_interval)  # what the algorithm and the return scaling use
     steps_per_episode = decisions * cfg.n_seats
     # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
     env_in_learner = resources.env_in_learner and cfg.vec_env == "seats"
@@ -92,7 +100,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         purge = start_episode + 1 if resume else None  # events after the checkpoint come again
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode, purge)]))
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
-                                    hyperparams_markdown(cfg, hp), show_progress)
+                                    hyperparams_markdown(cfg, given), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
                                 keep_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,

@@ -72,6 +72,10 @@ def test_decision_interval_is_recorded_and_scales_the_schedule(tmp_path, capsys)
     assert train.main(["--algo", "ippo", "--decision-interval", "5", "--print-config"]) == 0
     printed = capsys.readouterr().out
     assert "decision_interval: 5" in printed and "env_steps_per_update: 144" in printed
+    # gamma is per simulation step: per 0.5 s decision 0.98^5, the paper's horizon in seconds
+    assert f"gamma_per_decision: {0.98 ** 5}" in printed
+    assert train.main(["--algo", "madqn", "--print-config"]) == 0
+    assert "gamma_per_decision" not in capsys.readouterr().out  # the paper's decision every step
     with pytest.raises(SystemExit) as err:
         train.main(["--decision-interval", "7", "--run-dir", str(tmp_path)])
     assert err.value.code == 2 and "divides episode_steps" in capsys.readouterr().err

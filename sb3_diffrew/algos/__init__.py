@@ -158,13 +158,31 @@ def copies_of(venv, n_seats: int) -> int:
     return int(venv.num_envs) // n_seats
 
 
-def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
+def per_decision(hp: dict[str, Any], decision_interval: int) -> dict[str, Any]:
+    """``hp`` for an algorithm that decides every ``decision_interval`` simulation steps:
+    ``gamma`` is per simulation step (0.1 s, Table 2), so per decision it is gamma^k and the
+    horizon in seconds stays the paper's. Kept per decision, 0.98 over 0.5 s decisions is a
+    25 s horizon in which a CAV gains by staying on the road under the team reward (it learnt
+    to stop: docs/learning.md)."""
+    return {**hp, "gamma": hp["gamma"] ** decision_interval} if decision_interval != 1 else hp
+
+
+def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int,
+                      decision_interval: int = 1) -> dict[str, Any]:
     """What the algorithm learns per episode, whatever the number of env copies, and how that
     maps onto SB3's per-vector-step counters for ``n_envs`` copies. ValueError where the copies
     cannot give the schedule exactly (a rollout or an update interval not divisible by them).
+    ``episode_steps`` are decisions; ``hp["gamma"]`` is per simulation step.
 
     The keys without ``per_copy``/``vector`` in their name are the same for any ``n_envs``
     (tested); ``config.yaml`` records the whole dict."""
+    schedule = _resolved_schedule(algo, hp, episode_steps, n_envs)
+    if decision_interval != 1:
+        schedule["gamma_per_decision"] = per_decision(hp, decision_interval)["gamma"]
+    return schedule
+
+
+def _resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
     if algo in PPO_NAMES:
         env_steps = int(hp["episodes_per_update"]) * episode_steps
         if env_steps % n_envs:

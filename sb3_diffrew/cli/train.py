@@ -238,7 +238,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
         raise ValueError(f"--eval-episodes={args.eval_episodes} must be >= 1 while --eval-every > 0")
     check_decision_interval(args.decision_interval, env_config)
     schedule = resolved_schedule(args.algo, hyperparams, env_config.episode_steps // args.decision_interval,
-                                 args.n_envs)
+                                 args.n_envs, args.decision_interval)
     check_display(env_config)
     if args.vec_env == "supersuit":  # one row per env slot
         if args.n_seats not in (None, env_config.n_slots):
@@ -314,7 +314,8 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
     if "device" in given:
         cfg.device = args.device  # where to go on training is the resuming machine's choice
     hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
-    cfg.schedule = resolved_schedule(cfg.algo, hp, cfg.decisions_per_episode, cfg.n_envs)
+    cfg.schedule = resolved_schedule(cfg.algo, hp, cfg.decisions_per_episode, cfg.n_envs,
+                                     cfg.decision_interval)
     return cfg, run_dir
 
 
