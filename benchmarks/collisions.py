@@ -25,6 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.greedy_drive import drive, open_model, probe_runs  # noqa: E402
+from sb3_diffrew.run import load_config  # noqa: E402
 
 RECENT = 10  # steps (1 s): a lane change this recent makes the collision a cut-in
 
@@ -32,6 +33,11 @@ RECENT = 10  # steps (1 s): a lane change this recent makes the collision a cut-
 def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, np.ndarray]:
     import libsumo  # the env copy runs in this process, on libsumo
 
+    cfg = load_config(run)
+    if cfg.decision_interval != 1:  # SUMO lists only the last simulation step's collisions
+        raise SystemExit(f"{run}: decision_interval={cfg.decision_interval}: this probe reads SUMO's "
+                         "collisions once per decision and would miss those of the other steps; "
+                         "it reads runs that decide every step (decision_interval=1)")
     _, venv, model = open_model(run, model_name)
     takes_masks = "action_masks" in inspect.signature(model.predict).parameters
     lanes: dict[str, int] = {}
