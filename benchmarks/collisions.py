@@ -4,7 +4,8 @@
         [--model best|final|ep_NNNNNNN]
 
 Drives each run's model greedily (any algorithm) on one env copy in this process and reads
-SUMO's own collision list after every step (libsumo, the simulation the env runs): the
+SUMO's own collision list after every simulation step, also inside a decision of several
+steps (libsumo, the simulation the env runs, in this process): the
 collider (the vehicle SUMO blames, the follower in a rear-end) and the victim by type (CAV or
 HDV), both speeds, SUMO's collision type (``collision``: rear-end, ``side``: a lateral
 overlap), and how many steps before each vehicle last changed lanes. A rear-end by a CAV that
@@ -25,7 +26,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.greedy_drive import drive, open_model, probe_runs  # noqa: E402
-from sb3_diffrew.run import load_config  # noqa: E402
 
 RECENT = 10  # steps (1 s): a lane change this recent makes the collision a cut-in
 
@@ -33,11 +33,6 @@ RECENT = 10  # steps (1 s): a lane change this recent makes the collision a cut-
 def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, np.ndarray]:
     import libsumo  # the env copy runs in this process, on libsumo
 
-    cfg = load_config(run)
-    if cfg.decision_interval != 1:  # SUMO lists only the last simulation step's collisions
-        raise SystemExit(f"{run}: decision_interval={cfg.decision_interval}: this probe reads SUMO's "
-                         "collisions once per decision and would miss those of the other steps; "
-                         "it reads runs that decide every step (decision_interval=1)")
     _, venv, model = open_model(run, model_name)
     takes_masks = "action_masks" in inspect.signature(model.predict).parameters
     lanes: dict[str, int] = {}
@@ -45,8 +40,12 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
     step = [0]
     rows: dict[str, list] = {"cav_collider": [], "cav_victim": [], "rear_end": [], "collider_speed": [],
                              "victim_speed": [], "collider_lc_age": [], "victim_lc_age": []}
+    simulation_step = libsumo.simulationStep
 
-    def decide(obs: np.ndarray) -> np.ndarray:
+    def step_and_read(*args):
+        """SUMO lists only the last simulation step's collisions: read them after every step,
+        also inside a decision of several steps (``--decision-interval``)."""
+        simulation_step(*args)
         step[0] += 1
         for c in libsumo.simulation.getCollisions():
             for key, value in (("cav_collider", c.colliderType == "cav"),
@@ -60,10 +59,16 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
             if lanes.get(vid, lane) != lane:
                 changed_at[vid] = step[0]
             lanes[vid] = lane
+
+    def decide(obs: np.ndarray) -> np.ndarray:
         masks = {"action_masks": venv.action_masks()} if takes_masks else {}
         return model.predict(obs, deterministic=True, **masks)[0]
 
-    return drive(venv, episodes, seed, decide, rows)
+    libsumo.simulationStep = step_and_read  # the env calls it through the module
+    try:
+        return drive(venv, episodes, seed, decide, rows)
+    finally:
+        libsumo.simulationStep = simulation_step
 
 
 def main() -> None:
