@@ -95,3 +95,22 @@ def test_learning_curve_keeps_each_evaluated_model_so_a_repeat_goes_on_from_ther
     assert [(r["episodes"], r["mode"]) for r in first] == [(2, "greedy"), (2, "stochastic")]
     (run / "final.safetensors").unlink()
     assert curve_rows(run, every=2, eval_episodes=1) == first
+
+
+def test_lane_changes_sorts_each_change_by_where_it_takes_the_cav(tmp_path):
+    """The weaving diagnosis: a change out of a straight CAV's target lanes is ``out_of_target``,
+    one back is ``toward``; on a barely trained run every greedy change is sorted once."""
+    import numpy as np
+    from test_training import run_train
+
+    from benchmarks.lane_changes import KINDS, kind_of, measure
+
+    straight = (1, 2)
+    assert KINDS[kind_of(1, -1, *straight)] == "out_of_target"
+    assert KINDS[kind_of(0, +1, *straight)] == "toward"
+    assert KINDS[kind_of(1, +1, *straight)] == "between_targets"
+    assert KINDS[kind_of(2, +1, 0, 0)] == "further"
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    m = measure(run, episodes=2, seed=3, model_name="final")
+    assert len(m["kind"]) > 0 and set(np.unique(m["kind"])) <= set(range(len(KINDS)))
+    assert np.all((m["x"] >= 0) & (m["x"] <= 1.0 + 1e-6))
