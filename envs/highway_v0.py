@@ -74,7 +74,9 @@ Action space
     convention) masks lane changes off the road and, with ``mask_unsafe_lane_changes``,
     into a lane with a vehicle within
     ``lane_change_min_gap`` (1 m, the authors' 6 m front to front) bumper to bumper; the gap
-    mask is advice, not enforced.
+    mask is advice, not enforced. ``lane_change_entry_guard`` (beyond the paper, 0: off) also
+    masks them while a CAV's rear is within that many metres of the road's start, where SUMO
+    inserts vehicles during the step, unseen by a mask computed before it.
 
 Rewards
     The env returns 0 for every agent; reward wrappers (``sb3_diffrew.rewards``: GR, CR, DR)

@@ -81,6 +81,20 @@ def test_gap_mask_blocks_a_lane_change_next_to_a_vehicle(empty_road):
     assert not mask[6:9].any() and mask[0:3].all()
 
 
+def test_entry_guard_masks_lane_changes_where_vehicles_are_inserted(make_env):
+    """With ``lane_change_entry_guard`` a CAV whose rear is within the guard of the road's
+    start may not change lanes (a vehicle inserted beside it during the step is unseen); past
+    it, it may."""
+    env = make_env(flow_per_lane=0.0, warmup_steps=0, lane_change_entry_guard=6.0)
+    env.reset(seed=0)
+    ids, slots, _, infos = enter(env, (True, "left", 1, 8.0, 5.0), (True, "left", 1, 60.0, 5.0))
+    near, far = (infos[slots[i]]["action_mask"] for i in ids)
+    assert not near[6:9].any() and not near[0:3].any() and near[3:6].all()  # rear at 3 m
+    assert far.all()
+    with pytest.raises(ValueError, match="lane_change_entry_guard"):
+        make_env(lane_change_entry_guard=-1.0)
+
+
 def drive(env, agent, action, max_steps=400):
     for _ in range(max_steps):
         _, _, term, trunc, infos = env.step({a: action if a == agent else KEEP for a in env.agents})

@@ -77,6 +77,10 @@ class HighwayConfig:
     bumper (m). Paper silent; from the authors' code: 6 m front to front, 1 m bumper gap."""
     mask_unsafe_lane_changes: bool = True
     """Apply the gap mask above (lane changes off the road are always masked)."""
+    lane_change_entry_guard: float = 0.0
+    """Beyond the paper (0: off): mask a CAV's lane changes while its rear is closer than this
+    (m) to the road's start, where SUMO inserts vehicles during the step, unseen by the gap
+    mask computed before it (a change there can land on a vehicle entering beside it)."""
     cav_control: str = "policy"
     """``policy``: the actions drive the CAVs (the paper). ``sumo``: SUMO's Krauss and LC2013
     drive them as they drive HDVs and actions are ignored, a reference for evaluation
@@ -161,6 +165,9 @@ class HighwayConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} is out of range: allowed is >= 1")
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps={self.warmup_steps!r} must be >= 0")
+        if self.lane_change_entry_guard < 0:
+            raise ValueError(f"lane_change_entry_guard={self.lane_change_entry_guard!r} must be >= 0 m "
+                             "(0: off)")
         for name in ("obs_range", "d_max", "acc_step", "stall_time", "cav_length"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")

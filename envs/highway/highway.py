@@ -76,7 +76,8 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         self._obs_params = ob.ObsParams(
             cfg.road_length, cfg.n_lanes, cfg.speed_limit, cfg.obs_range, cfg.d_max,
             cfg.cav_length, cfg.max_neighbours,
-            cfg.lane_change_min_gap if cfg.mask_unsafe_lane_changes else None)
+            cfg.lane_change_min_gap if cfg.mask_unsafe_lane_changes else None,
+            cfg.lane_change_entry_guard)
         self._exit_of_lane = [self._exit_for(lane) for lane in range(cfg.n_lanes)]
         self._zero_obs = np.zeros(self.obs_dim, dtype=np.float32)
         self._sumo: Any = None

@@ -52,6 +52,7 @@ class ObsParams:
     length: float
     n_max: int
     min_gap: float | None  # None: no gap mask
+    entry_guard: float = 0.0  # no lane change while the rear is this close to the road's start
 
 
 def observe(
@@ -66,6 +67,7 @@ def observe(
     # Locals, not attribute lookups, in the O(egos x vehicles) loop (measured ~30 % faster).
     n, length, obs_range, d_max = len(x), p.length, p.obs_range, p.d_max
     min_gap = p.min_gap if p.min_gap is not None else -1.0
+    entry_guard = p.entry_guard
     top, width = p.n_lanes - 1, p.n_max * N_NBR_COLS
     pad = [0.0] * width
     v_max, road_length = p.speed_limit, p.road_length
@@ -109,8 +111,9 @@ def observe(
                     (1.0 if cav[j] else 0.0) - 1.0, 0.0 if goal[j] == g_e else 1.0)
         row += pad[: N_OWN + width - len(row)]
         rows.append(row)
-        left_ok = le < top and not close_l
-        right_ok = le > 0 and not close_r
+        may_change = not entry_guard or xe - length >= entry_guard  # 0: the paper's mask
+        left_ok = may_change and le < top and not close_l
+        right_ok = may_change and le > 0 and not close_r
         masks.append((right_ok,) * 3 + (True,) * 3 + (left_ok,) * 3)
         fronts.append(gap_s)
     obs = np.array(rows, dtype=np.float32).reshape(len(egos), N_OWN + width)
