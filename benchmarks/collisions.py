@@ -5,12 +5,12 @@
 
 Drives each run's model greedily (any algorithm) on one env copy in this process and reads
 SUMO's own collision list after every simulation step, also inside a decision of several
-steps (libsumo, the simulation the env runs, in this process): the
-collider (the vehicle SUMO blames, the follower in a rear-end) and the victim by type (CAV or
-HDV), both speeds, SUMO's collision type (``collision``: rear-end, ``side``: a lateral
-overlap), and how many steps before each vehicle last changed lanes. A rear-end by a CAV that
-held its lane for seconds is a car-following failure; one within a second of a lane change
-is a cut-in. Prints one line per collision, then per run ``run=<name> collisions=<n>
+steps (libsumo, the simulation the env runs, in this process): the collider (the vehicle SUMO
+blames, the follower in a rear-end) and the victim by type (CAV or HDV), both speeds, where on
+the road (m from its start), SUMO's collision type (``collision``: rear-end, ``side``: a
+lateral overlap), and how many steps before each vehicle last changed lanes. A rear-end by a
+CAV that held its lane for seconds is a car-following failure; one within a second of a lane
+change is a cut-in. Prints one line per collision, then per run ``run=<name> collisions=<n>
 episodes=<n> cav_rear_end=<n> after_lane_change=<n> (within 10 steps) closing_speed_median=<m/s>``.
 """
 
@@ -39,7 +39,7 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
     changed_at: dict[str, int] = {}
     step = [0]
     rows: dict[str, list] = {"cav_collider": [], "cav_victim": [], "rear_end": [], "collider_speed": [],
-                             "victim_speed": [], "collider_lc_age": [], "victim_lc_age": []}
+                             "victim_speed": [], "collider_lc_age": [], "victim_lc_age": [], "position": []}
     simulation_step = libsumo.simulationStep
 
     def step_and_read(*args):
@@ -52,7 +52,8 @@ def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, n
                                ("cav_victim", c.victimType == "cav"), ("rear_end", c.type == "collision"),
                                ("collider_speed", c.colliderSpeed), ("victim_speed", c.victimSpeed),
                                ("collider_lc_age", step[0] - changed_at.get(c.collider, -10**6)),
-                               ("victim_lc_age", step[0] - changed_at.get(c.victim, -10**6))):
+                               ("victim_lc_age", step[0] - changed_at.get(c.victim, -10**6)),
+                               ("position", c.pos)):
                 rows[key].append(float(value))
         for vid in libsumo.vehicle.getIDList():
             lane = libsumo.vehicle.getLaneIndex(vid)
@@ -80,7 +81,7 @@ def main() -> None:
                   f"{'rear-end' if m['rear_end'][i] else 'side'} "
                   f"speeds {m['collider_speed'][i]:.1f} -> {m['victim_speed'][i]:.1f} m/s, "
                   f"lane changes {min(m['collider_lc_age'][i], 999):.0f} / "
-                  f"{min(m['victim_lc_age'][i], 999):.0f} steps before")
+                  f"{min(m['victim_lc_age'][i], 999):.0f} steps before, at {m['position'][i]:.1f} m")
         recent = np.minimum(m["collider_lc_age"], m["victim_lc_age"]) <= RECENT
         closing = m["collider_speed"] - m["victim_speed"]
         print(f"run={run.name} model={args.model} episodes={args.episodes} collisions={n} "

@@ -81,6 +81,7 @@ def test_collisions_reads_sumos_collisions_of_a_barely_trained_policy(tmp_path):
     assert np.all(m["cav_collider"] + m["cav_victim"] >= 1)  # the env's collisions involve a CAV
     assert np.all((m["collider_speed"] >= 0) & (m["victim_speed"] >= 0))
     assert np.all((m["collider_lc_age"] >= 0) & (m["victim_lc_age"] >= 0))
+    assert np.all(m["position"] >= 0)
 
 
 def test_learning_curve_keeps_each_evaluated_model_so_a_repeat_goes_on_from_there(tmp_path):
