@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.greedy_drive import drive, open_model, probe_runs, seat_lane  # noqa: E402
+from sb3_diffrew.rewards.potential import lateral_distance  # noqa: E402
 
 KINDS = ("toward", "between_targets", "further", "out_of_target")
 GAP_AHEAD = 8  # the observation's same-lane gap, a share of the observation range
@@ -31,12 +32,10 @@ GAP_AHEAD = 8  # the observation's same-lane gap, a share of the observation ran
 
 def kind_of(lane: int, direction: int, lo: int, hi: int) -> int:
     """Index into KINDS of a change from ``lane`` by ``direction`` (+1 left) for targets lo..hi."""
-    def off(y: int) -> int:
-        return max(lo - y, 0) + max(y - hi, 0)
-    new = lane + direction
-    if off(lane):
-        return 0 if off(new) < off(lane) else 2
-    return 1 if not off(new) else 3
+    before, after = (float(lateral_distance(y, lo, hi)) for y in (lane, lane + direction))
+    if before:
+        return 0 if after < before else 2
+    return 1 if not after else 3
 
 
 def measure(run: Path, episodes: int, seed: int, model_name: str) -> dict[str, np.ndarray]:

@@ -101,7 +101,8 @@ def curve_rows(run: Path, every: int, eval_episodes: int) -> list[dict]:
     cfg = load_config(run)
     cache = run / f"curve_e{eval_episodes}.csv"
     done = pd.read_csv(cache) if cache.exists() else pd.DataFrame()
-    for episodes, model in evaluated_models(run, every):
+    models = evaluated_models(run, every)
+    for episodes, model in models:
         if not done.empty and (done["episodes"] == episodes).any():
             continue
         rows = []
@@ -112,7 +113,7 @@ def curve_rows(run: Path, every: int, eval_episodes: int) -> list[dict]:
                          "mode": mode, **{key: row[key] for key, _ in METRICS}})
         done = pd.concat([done, pd.DataFrame(rows)], ignore_index=True)
         done.to_csv(cache, index=False)
-    wanted = {episodes for episodes, _ in evaluated_models(run, every)}
+    wanted = {episodes for episodes, _ in models}
     return done[done["episodes"].isin(wanted)].sort_values(["episodes", "mode"]).to_dict("records")
 
 

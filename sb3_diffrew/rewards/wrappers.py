@@ -16,7 +16,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from .config import RewardConfig
-from .potential import position_reward_one
+from .potential import lateral_distance, position_reward_one
 
 Components = dict[str, float]
 
@@ -249,10 +249,9 @@ class DifferentiatedReward(TeamRewardWrapper):
         if self.reward_config.dr_lane_change_cost_on == "all":
             return changed
         lo, hi = self._target_lo[record["goal"]], self._target_hi[record["goal"]]
-        before, after = record["lane_prev"], record["lane_prev"] + record["lane_change"]
-        off_before = np.maximum(lo - before, 0) + np.maximum(before - hi, 0)
-        off_after = np.maximum(lo - after, 0) + np.maximum(after - hi, 0)
-        return changed & (off_after >= off_before)
+        before = record["lane_prev"]
+        return changed & (lateral_distance(before + record["lane_change"], lo, hi)
+                          >= lateral_distance(before, lo, hi))
 
     def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
         """Per CAV: 1 where the arrival reward pays this step."""
