@@ -77,12 +77,15 @@ Action space
     mask is advice, not enforced. ``lane_change_entry_guard`` (beyond the paper, 0: off) also
     masks them while a CAV's rear is within that many metres of the road's start, where SUMO
     inserts vehicles during the step, unseen by a mask computed before it.
+    ``lane_change_yield`` (beyond the paper, False: off): of two CAVs changing into the same
+    lane from both sides in one step, side by side, the rear one holds (a mask cannot see the
+    other's move).
 
 Rewards
     The env returns 0 for every agent; reward wrappers (``sb3_diffrew.rewards``: GR, CR, DR)
     compute the team reward from ``env.step_record``, the documented record of the last step:
     per acting slot (arrays in ``slots`` order) ``goal``, ``action``, ``x_prev``/``x``,
-    ``lane_prev``/``lane``, ``v_prev``/``v``, ``lane_change_cmd`` (commanded, after Eq. 7),
+    ``lane_prev``/``lane``, ``v_prev``/``v``, ``lane_change_cmd`` (commanded, after Eq. 7 and the yield),
     ``lane_change`` (done), ``in_target``, ``gap`` (to the leader, d_max if none, NaN if it
     left), ``exit`` ('' or the outcome); and ``n_collided`` (vehicles in collisions this step),
     ``road_v`` / ``road_cav`` (speed and type of every vehicle on the road), ``n_road``.

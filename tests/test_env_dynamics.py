@@ -95,6 +95,26 @@ def test_entry_guard_masks_lane_changes_where_vehicles_are_inserted(make_env):
         make_env(lane_change_entry_guard=-1.0)
 
 
+@pytest.mark.parametrize("yield_", [False, True])
+def test_lane_change_yield_keeps_two_cavs_from_merging_into_one_lane_side_by_side(make_env, yield_):
+    """Two CAVs two lanes apart, side by side, both change into the lane between them: the gap
+    mask allows both (nothing is beside either), and SUMO collides them. With
+    ``lane_change_yield`` the rear one holds, and the record says it held."""
+    env = make_env(flow_per_lane=0.0, warmup_steps=0, lane_change_yield=yield_)
+    env.reset(seed=0)
+    ids, slots, _, infos = enter(env, (True, "straight", 0, 80.0, 10.0), (True, "straight", 2, 78.0, 10.0))
+    front, rear = slots[ids[0]], slots[ids[1]]
+    assert infos[front]["action_mask"][LEFT] and infos[rear]["action_mask"][RIGHT]
+    _, _, term, _, infos = env.step({front: LEFT, rear: RIGHT})
+    if not yield_:
+        assert infos[front]["exit"] == infos[rear]["exit"] == "collision"
+        return
+    assert not term[front] and not term[rear] and env.stats["collided"] == 0
+    changed = dict(zip(env.step_record["slots"], env.step_record["lane_change_cmd"]))
+    assert changed[env.agent_name_mapping[front]] == 1 and changed[env.agent_name_mapping[rear]] == 0
+    assert env._lane[env.agent_name_mapping[front]] == 1 and env._lane[env.agent_name_mapping[rear]] == 2
+
+
 def drive(env, agent, action, max_steps=400):
     for _ in range(max_steps):
         _, _, term, trunc, infos = env.step({a: action if a == agent else KEEP for a in env.agents})

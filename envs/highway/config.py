@@ -81,6 +81,11 @@ class HighwayConfig:
     """Beyond the paper (0: off): mask a CAV's lane changes while its rear is closer than this
     (m) to the road's start, where SUMO inserts vehicles during the step, unseen by the gap
     mask computed before it (a change there can land on a vehicle entering beside it)."""
+    lane_change_yield: bool = False
+    """Beyond the paper (False: off): of two CAVs that change into the same lane from both
+    sides in the same step, side by side (closer than ``cav_length`` + ``lane_change_min_gap``
+    front to front), the rear one holds its lane, as connected vehicles that announce their
+    moves would; the gap mask, computed before the step, cannot see the other's change."""
     cav_control: str = "policy"
     """``policy``: the actions drive the CAVs (the paper). ``sumo``: SUMO's Krauss and LC2013
     drive them as they drive HDVs and actions are ignored, a reference for evaluation

@@ -308,15 +308,31 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         dv, vmax, top = cfg.acc_step * cfg.step_length, cfg.speed_limit, cfg.n_lanes - 1
         lane_cmd = []
         for k, a in zip(acting, acts):
-            vid, lane = self._slot_vid[k], self._lane[k]
-            veh.setSpeed(vid, min(max(self._v[k] + (a % 3 - 1) * dv, 0.0), vmax))
+            lane = self._lane[k]
             target = lane + a // 3 - 1
-            if target == lane or target < 0 or target > top:  # Eq. 7: impossible -> hold
-                lane_cmd.append(0)
-            else:
-                veh.changeLane(vid, target, cfg.step_length)
-                lane_cmd.append(target - lane)
+            # Eq. 7: impossible -> hold
+            lane_cmd.append(0 if target == lane or target < 0 or target > top else target - lane)
+        if cfg.lane_change_yield:
+            lane_cmd = self._yield_lane_changes(acting, lane_cmd)
+        for k, a, cmd in zip(acting, acts, lane_cmd):
+            vid = self._slot_vid[k]
+            veh.setSpeed(vid, min(max(self._v[k] + (a % 3 - 1) * dv, 0.0), vmax))
+            if cmd:
+                veh.changeLane(vid, self._lane[k] + cmd, cfg.step_length)
         return lane_cmd
+
+    def _yield_lane_changes(self, acting: list[int], lane_cmd: list[int]) -> list[int]:
+        """Beyond the paper: of two CAVs changing into the same lane from both sides at once,
+        side by side within the gap mask's distance, the rear one holds (ties: the later slot).
+        The gap mask, computed on positions before the step, cannot see the other's move."""
+        reach = self.config.cav_length + self.config.lane_change_min_gap
+        moves = [(self._lane[k] + cmd, cmd, self._x[k], -k) for k, cmd in zip(acting, lane_cmd)]
+
+        def yields(target: int, cmd: int, x: float, order: int) -> bool:
+            return any(t == target and c == -cmd and abs(xo - x) < reach and (x, order) < (xo, o)
+                       for t, c, xo, o in moves)
+
+        return [cmd if not cmd or not yields(*move) else 0 for cmd, move in zip(lane_cmd, moves)]
 
     def _observe(self, live: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Observations (M, obs_dim) and action masks (M, 9) of the CAVs in slots ``live``."""
