@@ -79,3 +79,25 @@ def test_decision_interval_is_recorded_and_scales_the_schedule(tmp_path, capsys)
     with pytest.raises(SystemExit) as err:
         train.main(["--decision-interval", "7", "--run-dir", str(tmp_path)])
     assert err.value.code == 2 and "divides episode_steps" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo", ["ippo", "madqn"])
+def test_training_hands_the_algorithm_gamma_per_decision(tmp_path, monkeypatch, algo):
+    """Deciding every K steps, the algorithm discounts by gamma^K per decision (0.98 per 0.1 s
+    stays the horizon in seconds); the recorded config keeps the per-step gamma."""
+    from sb3_diffrew import training
+
+    built = []
+    real_build = training.build_model
+
+    def spy(*args, **kwargs):
+        built.append(real_build(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(training, "build_model", spy)
+    assert train.main(["--algo", algo, "--decision-interval", str(K), "--episodes", "1",
+                       "--n-envs", "1", "--eval-every", "0", "--no-progress",
+                       "--set", "env.warmup_steps=50", "--run-dir", str(tmp_path)]) == 0
+    assert built and built[0].gamma == pytest.approx(0.98 ** K)
+    (config,) = tmp_path.glob("*/config.yaml")
+    assert "gamma: 0.98\n" in config.read_text()
