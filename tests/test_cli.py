@@ -49,6 +49,18 @@ def test_config_file_is_the_base_that_flags_and_set_override(tmp_path, capsys):
     assert changed["env"]["penetration"] == 0.25 and changed["reward_config"]["dr_sigma"] == 40
 
 
+def test_the_main_jobs_recipe_resolves_to_the_flags_it_stands_for(capsys):
+    # configs/driver.yaml is the README's main job; docs/learning.md measured these flags.
+    recipe = _printed_config(capsys, ["--config", str(ROOT / "configs" / "driver.yaml")])
+    flags = _printed_config(capsys, [
+        "--algo", "ippo", "--episodes", "5000", "--decision-interval", "5",
+        "--set", "env.cav_speed_mode=25", "--set", "env.lane_change_entry_guard=6.0",
+        "--set", "env.lane_change_yield=true",
+        "--set", "ent_coef=0.05", "--set", "ent_coef_decay_episodes=5000"])
+    assert recipe == flags
+    assert recipe["schedule"]["entropy"] == "0.05 -> 0 over 5000 episodes"
+
+
 @pytest.mark.parametrize("text, message", [
     ("algo: ippo\nwarp: 9\n", "unknown keys ['warp']"),
     ("seed: three\n", "seed='three' must be int"),
