@@ -10,10 +10,10 @@ blames, the follower in a rear-end) and the victim by type (CAV or HDV), both sp
 the road (m from its start) and in which lane, each vehicle's lane a step before (a change in
 the collision's own step shows only there: SUMO removes the pair), SUMO's collision type
 (``collision``: rear-end, ``side``: a lateral overlap), and how many steps before each vehicle
-last changed lanes. A rear-end by a
-CAV that held its lane for seconds is a car-following failure; one within a second of a lane
-change is a cut-in. Prints one line per collision, then per run ``run=<name> collisions=<n>
-episodes=<n> cav_rear_end=<n> after_lane_change=<n> (within 10 steps) closing_speed_median=<m/s>``.
+last changed lanes. A rear-end by a CAV that held its lane for seconds is a car-following
+failure; one within a second of a lane change is a cut-in. Prints one line per collision,
+then per run ``run=<name> collisions=<n> episodes=<n> cav_rear_end=<n> after_lane_change=<n>
+(within 10 steps) closing_speed_median=<m/s>``.
 """
 
 from __future__ import annotations

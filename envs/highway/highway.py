@@ -310,8 +310,8 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         for k, a in zip(acting, acts):
             lane = self._lane[k]
             target = lane + a // 3 - 1
-            # Eq. 7: impossible -> hold
-            lane_cmd.append(0 if target == lane or target < 0 or target > top else target - lane)
+            impossible = target == lane or target < 0 or target > top  # Eq. 7: -> hold
+            lane_cmd.append(0 if impossible else target - lane)
         if cfg.lane_change_yield:
             lane_cmd = self._yield_lane_changes(acting, lane_cmd)
         for k, a, cmd in zip(acting, acts, lane_cmd):
