@@ -225,22 +225,43 @@ class CheckpointSaver(BaseCallback):
                             "num_timesteps": int(self.model.num_timesteps), **(extra or {})})
 
 
+EVAL_LOG = "eval_progress.csv"
+EVAL_FIELDS = ("episodes", "success_rate", "collisions_per_cav", "lc_freq", "avg_speed", "team_return")
+
+
+def selection_score(success: float, collisions: float, team_return: float,
+                    bound: float | None) -> tuple[float, ...]:
+    """What ``best`` maximises. ``bound`` None: success, then team return (a driver that
+    collides can win). Otherwise evaluations within ``bound`` collisions per CAV come first,
+    ranked by success, then fewer collisions, then return; outside it, fewer collisions first.
+    NaN (no CAV ended) ranks lowest."""
+    success = float(np.nan_to_num(success, nan=-1.0))
+    collisions = float(np.nan_to_num(collisions, nan=math.inf))
+    if bound is None:
+        return (success, team_return)
+    if collisions <= bound:
+        return (1.0, success, -collisions, team_return)
+    return (0.0, -collisions, success, team_return)
+
+
 class GreedyEvaluator(BaseCallback):
     """Every ``every`` episodes, ``n_episodes`` greedy episodes on ``venv`` (a separate env
     process, owned by the caller), each time from the same SUMO seed ``seed``, so every
-    checkpoint drives the same traffic; keeps ``best`` by success rate (ties: team return).
-    The score is saved beside ``best`` (its ``.json``) and read back, so a resumed run replaces
-    ``best`` only with a better model."""
+    checkpoint drives the same traffic; keeps ``best`` by :func:`selection_score` (success
+    among evaluations within ``collision_bound``) and logs each evaluation to
+    ``eval_progress.csv``. The score is saved beside ``best`` (its ``.json``) and read back, so
+    a resumed run replaces ``best`` only with a better model."""
 
     def __init__(self, run_dir: Path, venv, every: int, n_episodes: int,
-                 logger_cb: EpisodeLogger, saver: CheckpointSaver, seed: int | None = None) -> None:
+                 logger_cb: EpisodeLogger, saver: CheckpointSaver, seed: int | None = None,
+                 collision_bound: float | None = None) -> None:
         super().__init__()
         self.saver = saver
         self.run_dir, self.venv, self.every, self.n_episodes = Path(run_dir), venv, every, n_episodes
-        self.seed = seed
+        self.seed, self.collision_bound = seed, collision_bound
         self.episode_log = logger_cb
         self._last = logger_cb.episodes
-        self.best: tuple[float, float] = _saved_score(self.run_dir / f"best{MODEL_SUFFIX}")
+        self.best: tuple[float, ...] = _saved_score(self.run_dir / f"best{MODEL_SUFFIX}", collision_bound)
 
     def _on_step(self) -> bool:
         if self.every > 0 and self.episode_log.episodes - self._last >= self.every:
@@ -263,27 +284,45 @@ class GreedyEvaluator(BaseCallback):
         for name in METRIC_NAMES:
             if not math.isnan(metrics[name]):
                 w.add_scalar(f"eval/{name}", metrics[name], ep)
-        score = (np.nan_to_num(metrics["success_rate"], nan=-1.0), mean_return)
+        self._log(ep, metrics, mean_return)
+        score = selection_score(metrics["success_rate"], metrics["collisions_per_cav"], mean_return,
+                                self.collision_bound)
         if score > self.best:
             self.best = score
             best = self.run_dir / f"best{MODEL_SUFFIX}"
-            self.saver.save_as(best, ep, {"score": {"success_rate": float(score[0]),
-                                                    "team_return": float(score[1]),
-                                                    "eval_episodes": self.n_episodes}})
+            score = {"success_rate": float(np.nan_to_num(metrics["success_rate"], nan=-1.0)),
+                     "collisions_per_cav": float(metrics["collisions_per_cav"]),
+                     "team_return": float(mean_return), "eval_episodes": self.n_episodes,
+                     "collision_bound": self.collision_bound}
+            # the sidecar holds finite numbers only: no CAV ended (NaN) or no bound (None) is left out
+            self.saver.save_as(best, ep, {"score": {k: v for k, v in score.items()
+                                                    if v is not None and math.isfinite(v)}})
         return metrics
 
+    def _log(self, episodes: int, metrics: dict[str, float], mean_return: float) -> None:
+        """One row per evaluation (rows past a resumed checkpoint are trimmed like progress.csv)."""
+        path = self.run_dir / EVAL_LOG
+        values = {**metrics, "episodes": episodes, "team_return": mean_return}
+        new = not path.exists()
+        with path.open("a") as fh:
+            if new:
+                fh.write(",".join(EVAL_FIELDS) + "\n")
+            fh.write(",".join(str(values[k]) for k in EVAL_FIELDS) + "\n")
 
-def _saved_score(best: Path) -> tuple[float, float]:
+
+def _saved_score(best: Path, bound: float | None) -> tuple[float, ...]:
     """The score saved beside ``best`` (a run resumed), or minus infinity (none yet)."""
     from .run import load_sidecar
 
     try:
         score = load_sidecar(best).get("score") if best.exists() else None
         if not score:
-            return (-math.inf, -math.inf)
-        return (float(score["success_rate"]), float(score["team_return"]))
+            return (-math.inf,)
+        return selection_score(float(score["success_rate"]),
+                               float(score.get("collisions_per_cav", math.inf if bound is not None else 0)),
+                               float(score["team_return"]), bound)
     except (ValueError, TypeError, KeyError):  # an unreadable score: any evaluation beats it
-        return (-math.inf, -math.inf)
+        return (-math.inf,)
 
 
 class VideoRecorder(BaseCallback):

@@ -44,23 +44,25 @@ class VecRewardCentering(VecEnvWrapper):
         ends = self.venv.episode_ends()
         infos = list(infos)  # ours to hand on; the list and dicts below stay as they came
         layout = self._layout
+        # Every copy's step is centered with the estimate of the step before any episode that
+        # ended in it moves the estimate: one vector step, one r_bar, whatever the copies.
         for c, reward in enumerate(team):
             if not math.isnan(reward):
                 centered = self.centering(reward, c) if self.training else reward - self.centering.r_bar
                 rows = layout.rows(c)
                 rewards[rows] = np.where(acted[rows], centered, rewards[rows])
                 self._episode_offset[c] += centered - reward
-            if ends[c]:
-                if self.training:
-                    self.centering.end_episode(c)
-                first = layout.first_row(c)
-                summary = infos[first].get("episode_metrics")
-                if summary is not None:  # a new summary with the centering: never the env's, mutated
-                    infos[first] = {**infos[first], "episode_metrics": {
-                        **summary, "team_return": summary["team_return"] + self._episode_offset[c],
-                        "components": {**summary["components"], "centering": float(self._episode_offset[c])},
-                        "reward_state": self.get_reward_state()}}
-                self._episode_offset[c] = 0.0
+        for c in np.flatnonzero(ends).tolist():
+            if self.training:
+                self.centering.end_episode(c)
+            first = layout.first_row(c)
+            summary = infos[first].get("episode_metrics")
+            if summary is not None:  # a new summary with the centering: never the env's, mutated
+                infos[first] = {**infos[first], "episode_metrics": {
+                    **summary, "team_return": summary["team_return"] + self._episode_offset[c],
+                    "components": {**summary["components"], "centering": float(self._episode_offset[c])},
+                    "reward_state": self.get_reward_state()}}
+            self._episode_offset[c] = 0.0
         return obs, rewards, dones, infos
 
     def get_reward_state(self) -> dict[str, float]:

@@ -90,7 +90,8 @@ def open_model(cfg: RunConfig, path: Path, env_cfg: HighwayConfig | None = None)
     venv = make_algo_env(cfg.algo, hp, cfg.scenario if env_cfg is None else env_cfg, cfg.reward,
                          cfg.reward_settings, 1, cfg.n_seats, env_in_learner=True,
                          reward_state=load_sidecar(path).get("reward_state"), training=False,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
+                         horizon=cfg.horizon)
     try:
         return venv, load_checked_model(cfg, path, venv)
     except CheckpointError:
@@ -187,9 +188,12 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)
     mode = "greedy" if deterministic else "stochastic"
+    from .settings import setting_label
+
+    # the run's own scenario is named by its setting (profile + what it changes), another by its profile
     row = table_row({"run": run_dir.name, "checkpoint": str(path), "model": path.stem, "algo": cfg.algo,
-                     "reward": cfg.reward, "trained_profile": cfg.profile,
-                     "profile": profile or cfg.profile}, env_cfg, trials, episodes, results, mode)
+                     "reward": cfg.reward, "trained_profile": setting_label(cfg),
+                     "profile": profile or setting_label(cfg)}, env_cfg, trials, episodes, results, mode)
     # One folder per setting: a side evaluation (another penetration, density, profile, or
     # sampled actions) never replaces the run's own, which the report and the sweep read.
     folder = run_dir / EVAL_DIR / eval_setting(mode, profile or cfg.profile, env_cfg.penetration,

@@ -62,6 +62,8 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
 
         check_decision_interval(cfg.decision_interval, cfg.scenario)
         check_seat_order(cfg.seat_order)
+        check_horizon(cfg.horizon, cfg.algo, cfg.vec_env)
+        check_collision_bound(cfg.best_collision_bound)
         cfg.scenario, cfg.reward_settings  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:
         raise ValueError(f"{where}: {err}") from None
@@ -69,6 +71,27 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         value = getattr(cfg, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{where}: {name}={value!r} must be an integer >= 1")
+
+
+def check_horizon(horizon: str, algo: str, vec_env: str = "seats") -> None:
+    """A horizon the algorithm and VecEnv can learn (``RunConfig.horizon``); ValueError if not."""
+    from .seats import check_horizon as check
+
+    check(horizon)
+    if algo == "qmix" and horizon != "team":
+        raise ValueError(f"horizon={horizon!r} with qmix: QMIX learns the team's value over the whole "
+                         "episode, so its horizon is team")
+    if vec_env == "supersuit" and horizon != "vehicle":
+        raise ValueError(f"horizon={horizon!r} with --vec-env supersuit: a SuperSuit row's rewards stop "
+                         "when its vehicle leaves (PettingZoo's recipe), so its horizon is vehicle")
+
+
+def check_collision_bound(bound: float | None) -> None:
+    if bound is None:
+        return
+    if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not 0 <= bound < math.inf:
+        raise ValueError(f"best_collision_bound={bound!r} is not allowed: give collisions per CAV >= 0, "
+                         "or null to pick best on success alone")
 
 
 class UnsafeFolder(ValueError):
@@ -116,6 +139,13 @@ class RunConfig:
     checkpoint_every: int = 50
     eval_every: int = 200
     eval_episodes: int = 20
+    horizon: str = "team"
+    """What a leaving CAV's return runs to (``sb3_diffrew.seats.HORIZONS``): ``team``, the team's
+    reward to the team's episode end (the paper's team problem), or ``vehicle``, until it
+    leaves. QMIX learns the team's value over the episode: ``team`` only."""
+    best_collision_bound: float | None = 0.01
+    """``best`` is the most successful training-time evaluation among those with at most this
+    many collisions per CAV (none within it: the fewest collisions); None: success alone."""
     seat_order: str = "stable"
     """How seats follow the CAVs (``sb3_diffrew.seats.SEAT_ORDERS``): ``stable`` or the
     authors' ``position`` (re-sorted every step; looks like a bug, off in every profile)."""
@@ -184,6 +214,9 @@ def upgrade_legacy(values: dict[str, Any]) -> dict[str, Any]:
             env.setdefault(key, old)
         if "seat_order" in env:  # a setting of the seat layer, once kept with the env's
             values.setdefault("seat_order", env.pop("seat_order"))
+    # before the team horizon and the collision-aware best: what those runs did
+    values.setdefault("horizon", "team" if values.get("algo") == "qmix" else "vehicle")
+    values.setdefault("best_collision_bound", None)
     hp, copies = values.get("hyperparams"), values.get("n_envs", 1)
     if isinstance(hp, dict):
         for old, new in LEGACY_HP_NAMES.items():

@@ -17,6 +17,18 @@ extra signal:
   summary, ``charts/unseated_share`` in TensorBoard), never hidden;
 - at the 180th step every seat is truncated; the traffic goes on and vehicles keep their seats.
 
+What a seat's return runs to when its vehicle leaves (``horizon``):
+
+- ``team`` (the paper's team problem; every profile's): every CAV is paid the team reward, so
+  a CAV that leaves still has the team's later rewards ahead of it. Its last transition is a
+  truncation whose ``terminal_observation`` is a teammate's (the lowest occupied seat after the
+  step): the value of that observation estimates the same discounted team return, so the
+  learner bootstraps the exit from it (``bootstrap_seat`` says whose). With no CAV seated
+  after the step, the team has no decision left to value and the exit is terminal.
+- ``vehicle``: the exit is terminal, so each CAV maximises the team reward only while it is on
+  the road: under positive rewards that pays a CAV for its time on the road, under negative
+  ones for leaving early.
+
 An empty seat has an all-zero observation, reward 0 and one legal action (4), so it never
 contributes a policy gradient or a replay transition.
 """
@@ -53,6 +65,7 @@ class SeatStep:
     summary: dict[str, Any] | None  # the finished episode's summary, at the episode's end
     team_reward: float = float("nan")  # this step's team reward; NaN when no seated CAV acted
     acted: np.ndarray | None = None  # (M,) bool: the seats whose CAV acted (and got the reward)
+    bootstrap_seat: dict[int, int] | None = None  # done seat -> seat whose observation ends it
 
     # A worker pickles one of these per step. The per-seat arrays travel as ONE float32
     # buffer: ~20 us a step to pickle and unpickle against ~26 for the fields one by one
@@ -66,11 +79,11 @@ class SeatStep:
             parts.append(self.state)
         packed = np.concatenate(parts, dtype=np.float32)
         return (m, self.obs.shape[1], self.masks.shape[1], self.state is not None, packed,
-                self.terminal_obs, self.exits, self.summary, self.team_reward)
+                self.terminal_obs, self.exits, self.summary, self.team_reward, self.bootstrap_seat)
 
     def __setstate__(self, data: tuple) -> None:
         (m, d, n_act, has_state, packed, self.terminal_obs, self.exits, self.summary,
-         self.team_reward) = data
+         self.team_reward, self.bootstrap_seat) = data
         self.obs = packed[: m * d].reshape(m, d)
         rest = packed[m * d:]
         self.rewards = rest[:m]
@@ -99,6 +112,17 @@ def check_seat_order(order: str) -> None:
         raise ValueError(f"seat_order={order!r} is unknown: allowed are {SEAT_ORDERS}")
 
 
+HORIZONS = ("team", "vehicle")
+
+
+def check_horizon(horizon: str) -> None:
+    """What a leaving CAV's return runs to (module docstring): ``team`` or ``vehicle``."""
+    if horizon not in HORIZONS:
+        raise ValueError(f"horizon={horizon!r} is unknown: allowed are {HORIZONS} (team: a leaving CAV's "
+                         "return runs with the team's reward to the team's episode end; vehicle: it ends "
+                         "when the vehicle leaves)")
+
+
 def check_decision_interval(k: int, env_config: HighwayConfig) -> None:
     """Simulation steps per decision: a positive integer dividing the episode's steps."""
     if isinstance(k, bool) or not isinstance(k, int) or k < 1 or env_config.episode_steps % k:
@@ -125,11 +149,13 @@ class SeatedHighway:
 
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_seats: int = 8,
-                 with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable") -> None:
+                 with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable",
+                 horizon: str = "team") -> None:
         check_n_seats(n_seats, env_config)
         check_decision_interval(decision_interval, env_config)
         check_seat_order(seat_order)
-        self.decision_interval, self.seat_order = decision_interval, seat_order
+        check_horizon(horizon)
+        self.decision_interval, self.seat_order, self.horizon = decision_interval, seat_order, horizon
         self.base = HighwayEnv(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
         self.n_seats, self.with_state = n_seats, with_state
@@ -260,9 +286,23 @@ class SeatedHighway:
         if end:  # empty seats end too; their last observation is the empty one
             for seat in range(m):
                 terminal_obs.setdefault(seat, np.zeros(self.obs_dim, dtype=np.float32))
+        bootstrap = self._team_bootstrap(terminated, truncated, terminal_obs, out_obs)
         state = self._state(out_obs) if self.with_state else None
         return SeatStep(out_obs, rewards, terminated, truncated, masks, state, terminal_obs,
-                        exits, summary)
+                        exits, summary, bootstrap_seat=bootstrap)
+
+    def _team_bootstrap(self, terminated, truncated, terminal_obs, out_obs) -> dict[int, int]:
+        """``horizon="team"``: each exit becomes a truncation ending on a teammate's next
+        observation (the lowest occupied seat), in place (module docstring)."""
+        if self.horizon != "team" or not terminated.any() or not self._seat_of:
+            return {}
+        mate = min(self._seat_of.values())
+        bootstrap = {}
+        for seat in np.flatnonzero(terminated).tolist():
+            terminal_obs[seat] = out_obs[mate].copy()
+            terminated[seat], truncated[seat] = False, True
+            bootstrap[seat] = mate
+        return bootstrap
 
     def _state(self, seat_obs: np.ndarray) -> np.ndarray:
         occupied = np.zeros((self.n_seats, 1), dtype=np.float32)
@@ -278,5 +318,5 @@ class SeatedHighway:
         return self.base.render()
 
 
-__all__ = ["KEEP_HOLD", "SEAT_ORDERS", "SeatStep", "SeatedHighway", "check_decision_interval",
-           "check_n_seats", "check_seat_order", "seat_state_dim"]
+__all__ = ["HORIZONS", "KEEP_HOLD", "SEAT_ORDERS", "SeatStep", "SeatedHighway", "check_decision_interval",
+           "check_horizon", "check_n_seats", "check_seat_order", "seat_state_dim"]

@@ -20,7 +20,14 @@ from .algos import (
     per_decision,
     resolved_schedule,
 )
-from .callbacks import CheckpointSaver, EpisodeLogger, GreedyEvaluator, NamespacedTensorBoard, VideoRecorder
+from .callbacks import (
+    EVAL_LOG,
+    CheckpointSaver,
+    EpisodeLogger,
+    GreedyEvaluator,
+    NamespacedTensorBoard,
+    VideoRecorder,
+)
 from .centering import VecReturnScaling, VecRewardCentering
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .resources import Resources
@@ -85,6 +92,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             model, side = _resume_model(cfg, hp, run_dir, venv, device, resume)
             start_episode = int(side.get("episodes", model.num_timesteps // steps_per_episode))
             trim_progress(run_dir, start_episode)  # rows past the checkpoint would come twice
+            trim_progress(run_dir, start_episode, EVAL_LOG)
             if side.get("reward_state") and centering is not None:
                 centering.set_reward_state(side["reward_state"])
             if side.get("return_scaling") and scaling is not None:
@@ -104,7 +112,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
                                 keep_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
-                                    episode_log, saver, seed=cfg.seed + EVAL_SEED_OFFSET)
+                                    episode_log, saver, seed=cfg.seed + EVAL_SEED_OFFSET,
+                                    collision_bound=cfg.best_collision_bound)
         callbacks = [episode_log, saver, evaluator]
         if cfg.video_every > 0:
             callbacks.append(VideoRecorder(run_dir, eval_venv, cfg.video_every, episode_log,
@@ -218,9 +227,9 @@ def _load_replay(model, path: Path) -> None:
             "empty replay buffer") from err
 
 
-def trim_progress(run_dir: Path, episodes: int) -> None:
-    """Drop ``progress.csv`` rows past ``episodes`` (written after the checkpoint resumed from)."""
-    path = run_dir / "progress.csv"
+def trim_progress(run_dir: Path, episodes: int, name: str = "progress.csv") -> None:
+    """Drop ``name``'s rows past ``episodes`` (written after the checkpoint resumed from)."""
+    path = run_dir / name
     if not path.exists():
         return
     lines = path.read_text().splitlines(keepends=True)
@@ -241,7 +250,8 @@ def make_training_env(cfg: RunConfig, hp: dict[str, Any], env_cfg, n_envs: int,
     copy 0 in this process (libsumo: one simulation per process, so only one)."""
     return make_algo_env(cfg.algo, hp, env_cfg, cfg.reward, cfg.reward_settings, n_envs, cfg.n_seats,
                          training=training, env_in_learner=env_in_learner, vec_env=vec_env,
-                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order)
+                         decision_interval=cfg.decision_interval, seat_order=cfg.seat_order,
+                         horizon=cfg.horizon)
 
 
 def _eval_env(cfg: RunConfig, hp: dict[str, Any]):

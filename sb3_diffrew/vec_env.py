@@ -9,7 +9,10 @@ happened (a done seat, an episode's end). ``env_in_learner=True`` runs copy 0 in
 
 Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
 (one row per copy, for QMIX's mixer and MAPPO's central critic) and ``team_rewards()`` (for
-CR's learner-side centering, :mod:`sb3_diffrew.centering`).
+CR's learner-side centering, :mod:`sb3_diffrew.centering`). A done seat whose transition ends
+on a teammate's observation (``horizon="team"``, :mod:`sb3_diffrew.seats`) has that teammate's
+row in its info's ``bootstrap_row``, so wrappers that append to observations append the
+teammate's values to the terminal one.
 
 Stepping part of the copies (MAPPO's pipelined rollouts): ``copy_groups()`` splits the copies
 in two; ``send_copies(group, actions)`` steps a group, ``receive_copies(group)`` waits for it
@@ -43,6 +46,7 @@ from .seats import (
     SeatedHighway,
     SeatStep,
     check_decision_interval,
+    check_horizon,
     check_n_seats,
     check_seat_order,
     seat_state_dim,
@@ -163,15 +167,16 @@ class HighwayVecEnv(VecEnv):
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  n_seats: int = DEFAULT_SEATS, with_state: bool = False,
                  env_in_learner: bool = False, decision_interval: int = 1,
-                 seat_order: str = "stable") -> None:
+                 seat_order: str = "stable", horizon: str = "team") -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs={n_envs!r} must be >= 1")
         check_n_seats(n_seats, env_config)  # here, before any worker starts
         check_decision_interval(decision_interval, env_config)
         check_seat_order(seat_order)
+        check_horizon(horizon)
         args = {"env_config": env_config, "reward": reward, "reward_config": reward_config,
                 "n_seats": n_seats, "with_state": with_state, "decision_interval": decision_interval,
-                "seat_order": seat_order}
+                "seat_order": seat_order, "horizon": horizon}
         self.n_copies, self.n_seats, self.with_state = n_envs, n_seats, with_state
         self.layout = SeatLayout(n_envs, n_seats)
         self.decision_interval = decision_interval
@@ -251,6 +256,8 @@ class HighwayVecEnv(VecEnv):
                 info["TimeLimit.truncated"] = bool(out.truncated[seat])
                 if seat in out.exits:
                     info["exit"] = out.exits[seat]
+                if out.bootstrap_seat and seat in out.bootstrap_seat:  # a teammate's row ends it
+                    info["bootstrap_row"] = first + out.bootstrap_seat[seat]
             self._episode_ends[c] = out.summary is not None
             if out.summary is not None:  # for loggers; control reads episode_ends()
                 infos[first]["episode_metrics"] = out.summary
@@ -381,7 +388,7 @@ def make_vec_env(env_config: HighwayConfig, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  with_state: bool = False, n_seats: int = DEFAULT_SEATS,
                  env_in_learner: bool = False, decision_interval: int = 1,
-                 seat_order: str = "stable") -> HighwayVecEnv:
+                 seat_order: str = "stable", horizon: str = "team") -> HighwayVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
     return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, env_in_learner,
-                         decision_interval, seat_order)
+                         decision_interval, seat_order, horizon)

@@ -22,7 +22,8 @@ OBSERVATION_EXTRAS = (None, "state", "mask")
 
 class AppendedObservation(VecEnvWrapper):
     """Appends ``extra()`` ((num_envs, extra_dim) values after the reset or step) to every
-    seat's observation, terminal observations included."""
+    seat's observation, terminal observations included (a terminal observation that is a
+    teammate's, ``info["bootstrap_row"]``, gets that teammate's row)."""
 
     def __init__(self, venv, extra_dim: int) -> None:
         self.base_dim = venv.observation_space.shape[0]
@@ -42,7 +43,8 @@ class AppendedObservation(VecEnvWrapper):
         extra = self.extra()
         for i, info in enumerate(infos):
             if "terminal_observation" in info:
-                info["terminal_observation"] = np.concatenate([info["terminal_observation"], extra[i]])
+                row = info.get("bootstrap_row", i)
+                info["terminal_observation"] = np.concatenate([info["terminal_observation"], extra[row]])
         return np.concatenate([obs, extra], axis=1, dtype=np.float32), rewards, dones, infos
 
 
@@ -94,7 +96,7 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
                     normalize_reward: bool = False, gamma: float = 0.99, n_envs: int = 1, n_seats: int = 8,
                     env_in_learner: bool = False, reward_state: dict | None = None, training: bool = True,
                     vec_env: str = "seats", decision_interval: int = 1, seat_order: str = "stable",
-                    algo: str = "") -> Any:
+                    horizon: str = "team", algo: str = "") -> Any:
     """The stack (module docstring). ``reads_state``: the seats also compute the global state;
     ``observation_extra``: what is appended to each seat's observation (``OBSERVATION_EXTRAS``);
     ``normalize_reward`` (training only): rewards over the running std of the return."""
@@ -113,7 +115,7 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
 
         venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
                             with_state=reads_state, n_seats=n_seats, env_in_learner=env_in_learner,
-                            decision_interval=decision_interval, seat_order=seat_order)
+                            decision_interval=decision_interval, seat_order=seat_order, horizon=horizon)
     if centered:
         from .centering import VecRewardCentering
 

@@ -95,7 +95,10 @@ def test_learning_curve_keeps_each_evaluated_model_so_a_repeat_goes_on_from_ther
     first = curve_rows(run, every=2, eval_episodes=1)
     assert [(r["episodes"], r["mode"]) for r in first] == [(2, "greedy"), (2, "stochastic")]
     (run / "final.safetensors").unlink()
-    assert curve_rows(run, every=2, eval_episodes=1) == first
+    import pandas as pd
+
+    pd.testing.assert_frame_equal(pd.DataFrame(curve_rows(run, every=2, eval_episodes=1)),
+                                  pd.DataFrame(first))  # NaN (no CAV ended) equals NaN
 
 
 def test_lane_changes_sorts_each_change_by_where_it_takes_the_cav(tmp_path):
@@ -115,3 +118,14 @@ def test_lane_changes_sorts_each_change_by_where_it_takes_the_cav(tmp_path):
     m = measure(run, episodes=2, seed=3, model_name="final")
     assert len(m["kind"]) > 0 and set(np.unique(m["kind"])) <= set(range(len(KINDS)))
     assert np.all((m["x"] >= 0) & (m["x"] <= 1.0 + 1e-6))
+
+
+def test_every_kept_table_in_the_docs_is_its_files_text():
+    """Numbers the docs quote from kept results are copied by benchmarks/docs_tables.py, never
+    typed: a block that differs from its file fails here."""
+    from benchmarks.docs_tables import BLOCK, pages, refreshed, stale
+
+    assert stale() == []
+    page = "<!-- kept: benchmarks/results/driver_team.md -->\ntyped by hand\n<!-- /kept -->\n"
+    assert "typed by hand" not in refreshed(page) and BLOCK.search(page)
+    assert pages()

@@ -7,6 +7,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 from test_training import run_train
 
 from envs.highway.config import HighwayConfig
@@ -43,38 +44,44 @@ def test_all_copies_feed_one_estimate_in_the_learner():
     assert venv.get_reward_state()["updates"] == fed.sum()
 
 
-def test_oracle_centering_subtracts_the_average_reward_of_the_last_finished_episodes():
-    """The paper's CR (oracle): r_bar stays fixed within an episode and becomes the mean GR per
-    step of the last ``cr_window`` finished episodes of all copies."""
+@pytest.mark.parametrize("n_envs", [1, 4])
+def test_cr_is_gr_minus_one_r_bar_on_every_team_step_with_any_number_of_copies(n_envs):
+    """The paper's CR (oracle) as a shift: on every step where the team is paid, every copy's
+    centered reward is its GR minus the same r_bar, the one held before the step (an episode
+    that ends in the step moves r_bar only after every copy is centered), and r_bar becomes
+    the mean GR per step of the last ``cr_window`` finished episodes of all copies."""
     cfg = RewardConfig(cr_mode="oracle", cr_window=3)
     hp = {**default_hyperparams("ippo"), "normalize_reward": False}
     venv = make_algo_env("ippo", hp, HighwayConfig(penetration=1.0, episode_steps=20), "cr", cfg,
-                         n_envs=2, n_seats=8)
+                         n_envs=n_envs, n_seats=8)
     rng = np.random.default_rng(0)
     venv.seed(0)
     venv.reset()
-    running, finished, r_bar = [[0.0, 0], [0.0, 0]], [], 0.0
+    running, finished = [[0.0, 0] for _ in range(n_envs)], []
+    shifted = 0
     try:
-        for _ in range(100):  # 5 episodes of 2 copies
+        for _ in range(80):  # 4 episodes of every copy
+            r_bar = venv.get_reward_state()["r_bar"]
             masks = venv.action_masks()
-            _, rewards, _, infos = venv.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
+            _, rewards, _, _ = venv.step(np.array([rng.choice(np.flatnonzero(m)) for m in masks]))
             team, acted = venv.venv.team_rewards()
             for c, reward in enumerate(team):
                 if not math.isnan(reward):
                     rows = slice(c * 8, (c + 1) * 8)
-                    assert np.allclose(rewards[rows][acted[rows]], reward - r_bar)
+                    assert np.allclose(rewards[rows][acted[rows]], np.float32(reward - r_bar))
+                    shifted += int(r_bar != 0.0)
                     running[c][0] += reward
                     running[c][1] += 1
-                if infos[c * 8].get("episode_metrics") is not None:  # copy c's episode ended
-                    if running[c][1]:
-                        finished = [*finished, tuple(running[c])][-3:]
-                        r_bar = sum(t for t, _ in finished) / sum(n for _, n in finished)
-                    running[c] = [0.0, 0]
-            assert venv.get_reward_state()["r_bar"] == np.float64(r_bar) or \
-                math.isclose(venv.get_reward_state()["r_bar"], r_bar, rel_tol=1e-12)
+            for c in np.flatnonzero(venv.venv.episode_ends()).tolist():
+                if running[c][1]:
+                    finished = [*finished, tuple(running[c])][-3:]
+                running[c] = [0.0, 0]
+            if finished:
+                expected = sum(t for t, _ in finished) / sum(n for _, n in finished)
+                assert math.isclose(venv.get_reward_state()["r_bar"], expected, rel_tol=1e-12)
     finally:
         venv.close()
-    assert len(finished) == 3 and r_bar != 0.0
+    assert len(finished) == 3 and shifted > 0
 
 
 def test_the_estimate_round_trips_exactly_through_save_and_resume(tmp_path):

@@ -55,7 +55,7 @@ def test_madqn_dr_with_a_lane_change_cost_drives_without_weaving(tmp_path):
     # 800 episodes: about 6 minutes here. Without the cost the greedy policy weaves (117-183
     # lane changes per CAV-minute, docs/learning.md); SUMO's driver makes about 5.
     argv = ["--algo", "madqn", "--episodes", "800", "--run-dir", str(tmp_path), "--run-name", "learn",
-            "--no-progress", "--set", "normalize_reward=true", "--set", "reward.dr_lane_change_cost=100"]
+            "--no-progress", "--set", "normalize_reward=true", "--set", "reward.lane_change_cost=100"]
     assert train.main(argv) == 0
     trained = evaluate_run(tmp_path / "learn", trials=3, episodes=30, seed=500, show_progress=False)
     keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=30,
@@ -72,7 +72,7 @@ def test_qmix_dr_with_a_lane_change_cost_beats_keeping_the_lane(tmp_path):
     # smaller and its collisions are still falling.
     argv = ["--algo", "qmix", "--episodes", "1000", "--run-dir", str(tmp_path), "--run-name", "learn",
             "--no-progress", "--update-threads", "1", "--set", "normalize_reward=true",
-            "--set", "reward.dr_lane_change_cost=100"]
+            "--set", "reward.lane_change_cost=100"]
     assert train.main(argv) == 0
     trained = evaluate_run(tmp_path / "learn", trials=3, episodes=30, seed=500, show_progress=False)
     keep = evaluate_reference("keep", HighwayConfig(penetration=0.5), trials=3, episodes=30,

@@ -262,7 +262,8 @@ def test_a_run_is_evaluated_under_the_other_profile(tmp_path):
     assert evaluate.main([str(tmp_path / "a"), "--profile", "paper", "--trials", "1", "--episodes", "1",
                           "--no-reference", "--no-progress"]) == 0
     row = (tmp_path / "a" / "eval" / "greedy_paper_p0.5_f250" / "metrics.csv").read_text()
-    assert ",authors,paper," in row and ",250.0," in row  # trained under authors, run in paper
+    # trained under authors (its setting: the profile and what the run changes), run in paper
+    assert '"authors + episodes=1, eval_every=0",paper,' in row and ",250.0," in row
     assert not (tmp_path / "a" / "eval" / "greedy_authors_p0.5_f340").exists()  # its own: untouched
 
 
@@ -377,3 +378,29 @@ def test_default_seats_follow_the_penetration(penetration, seats):
     assert train.build_config(args).n_seats == seats
     args, _ = train.parse_args(["--penetration", str(penetration), "--n-seats", "4"])
     assert train.build_config(args).n_seats == 4  # an explicit flag wins
+
+
+def test_every_default_is_the_papers_or_listed_with_its_source():
+    """Each HighwayConfig, RewardConfig, run and algorithm default has a source, and every one
+    that is not the paper's text (nor a mere execution setting) is named in docs/profiles.md."""
+    import dataclasses
+    from pathlib import Path
+
+    from envs.highway.config import HighwayConfig
+    from sb3_diffrew.algos import ALGO_NAMES, default_hyperparams
+    from sb3_diffrew.rewards import RewardConfig
+    from sb3_diffrew.run import RunConfig
+    from sb3_diffrew.sources import SOURCE_KINDS, SOURCES, documented_name
+
+    keys = {f"env.{f.name}" for f in dataclasses.fields(HighwayConfig)}
+    keys |= {f"reward.{f.name}" for f in dataclasses.fields(RewardConfig)}
+    keys |= {f"run.{f.name}" for f in dataclasses.fields(RunConfig)
+             if f.name not in ("env", "reward_config", "hyperparams", "schedule")}
+    keys |= {f"{algo}.{hp}" for algo in ALGO_NAMES for hp in default_hyperparams(algo)}
+    assert sorted(keys - set(SOURCES)) == []  # a new default must say where it comes from
+    assert sorted(set(SOURCES) - keys) == []
+    assert set(SOURCES.values()) <= set(SOURCE_KINDS)
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "profiles.md").read_text()
+    missing = sorted(k for k, kind in SOURCES.items()
+                     if kind not in ("paper", "tooling") and documented_name(k) not in doc)
+    assert missing == []

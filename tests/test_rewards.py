@@ -212,18 +212,18 @@ def test_per_cav_credit_pays_each_cav_its_own_terms_and_averages_to_the_team_com
 def test_lane_change_cost_charges_each_change_and_is_absent_in_the_papers_dr(empty_road, team):
     base = empty_road
     cost = 20.0
-    env = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost, dr_team=team))
+    env = make_reward_env(base, "dr", RewardConfig(lane_change_cost=cost, dr_team=team))
     for lane, x in ((1, 40.0), (2, 120.0)):
         base.add_vehicle(True, "straight", lane, x, 15.0)
     env.step({})
     mover, holder = base.agents
     _, rewards, _, _, infos = env.step({mover: 1, holder: 4})  # a change to the right vs hold
     components = infos[mover]["reward_components"]
-    assert components["lane_change"] == pytest.approx(-cost / 2)  # one change over two CAVs
+    assert components["lane_change_cost"] == pytest.approx(-cost / 2)  # one change over two CAVs
     assert np.mean([rewards[mover], rewards[holder]]) == pytest.approx(sum(components.values()))
     paper = make_reward_env(base, "dr")
     _, _, _, _, infos = paper.step({mover: 4, holder: 4})
-    assert "lane_change" not in infos[mover]["reward_components"]
+    assert "lane_change_cost" not in infos[mover]["reward_components"]
 
 
 def test_lane_change_cost_not_toward_charges_only_changes_that_gain_nothing(empty_road):
@@ -231,22 +231,48 @@ def test_lane_change_cost_not_toward_charges_only_changes_that_gain_nothing(empt
     and charge those that leave a target lane (a straight CAV moving from lane 1 to 0)."""
     base = empty_road
     cost = 20.0
-    env = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost,
-                                                   dr_lane_change_cost_on="not_toward"))
+    env = make_reward_env(base, "dr", RewardConfig(lane_change_cost=cost,
+                                                   lane_change_cost_on="not_toward"))
     base.add_vehicle(True, "right", 1, 40.0, 15.0)
     base.add_vehicle(True, "straight", 1, 120.0, 15.0)
     env.step({})
     needed, leaving = base.agents
     _, _, _, _, infos = env.step({needed: 1, leaving: 1})  # both change to the right
     assert base.step_record["lane_change"].tolist() == [-1, -1]
-    assert infos[needed]["reward_components"]["lane_change"] == pytest.approx(-cost / 2)  # one of two
-    everything = make_reward_env(base, "dr", RewardConfig(dr_lane_change_cost=cost))
+    assert infos[needed]["reward_components"]["lane_change_cost"] == pytest.approx(-cost / 2)  # one of two
+    everything = make_reward_env(base, "dr", RewardConfig(lane_change_cost=cost))
     _, _, _, _, infos = everything.step({needed: 7, leaving: 7})  # both back to the left
-    assert infos[needed]["reward_components"]["lane_change"] == pytest.approx(-cost)
-    with pytest.raises(ValueError, match="dr_lane_change_cost_on"):
-        RewardConfig(dr_lane_change_cost_on="toward")
+    assert infos[needed]["reward_components"]["lane_change_cost"] == pytest.approx(-cost)
+    with pytest.raises(ValueError, match="lane_change_cost_on"):
+        RewardConfig(lane_change_cost_on="toward")
 
 
 def test_negative_lane_change_cost_is_refused():
-    with pytest.raises(ValueError, match="dr_lane_change_cost"):
-        RewardConfig(dr_lane_change_cost=-1.0)
+    with pytest.raises(ValueError, match="lane_change_cost"):
+        RewardConfig(lane_change_cost=-1.0)
+
+
+@pytest.mark.parametrize("reward", ["gr", "cr", "dr", "examples.my_reward:speed_and_arrival"])
+def test_the_lane_change_cost_is_one_option_for_every_reward(empty_road, reward):
+    """One change of two acting CAVs costs every reward the same ``cost / 2`` (GR, CR before its
+    centering, DR, a user's reward), and the paper's rewards (cost 0) are unchanged by it."""
+    base = empty_road
+    cost = 20.0
+    for lane, x in ((1, 40.0), (2, 120.0)):
+        base.add_vehicle(True, "straight", lane, x, 15.0)
+    base.step({})
+    mover, holder = base.agents
+    costed = make_reward_env(base, reward, RewardConfig(lane_change_cost=cost))
+    _, rewards, _, _, infos = costed.step({mover: 1, holder: 4})
+    components = infos[mover]["reward_components"]
+    assert components["lane_change_cost"] == pytest.approx(-cost / 2)
+    assert rewards[mover] == pytest.approx(sum(components.values()))
+    plain = make_reward_env(base, reward)
+    _, _, _, _, infos = plain.step({mover: 4, holder: 4})
+    assert "lane_change_cost" not in infos[mover]["reward_components"]
+
+
+def test_the_old_name_of_the_lane_change_cost_reads_as_the_new_one():
+    assert RewardConfig.from_dict({"dr_lane_change_cost": 300.0}).lane_change_cost == 300.0
+    with pytest.raises(ValueError, match="both dr_lane_change_cost"):
+        RewardConfig.from_dict({"dr_lane_change_cost": 300.0, "lane_change_cost": 100.0})

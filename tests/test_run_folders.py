@@ -292,7 +292,7 @@ def test_the_report_skips_a_damaged_trials_csv_with_a_warning(tmp_path, capsys):
     assert evaluate.main([str(run), "--trials", "1", "--episodes", "1", "--no-progress",
                           "--no-reference"]) == 0
     (own_eval_dir(run, load_config(run)) / "trials.csv").write_bytes(b'"unclosed,\x00\xff\n1,2,3,4\n')
-    build_report([tmp_path / "runs"], tmp_path / "report", reps=20, window=1)
+    build_report([tmp_path / "runs"], tmp_path / "report", window=1)
     assert "damaged" in capsys.readouterr().err
 
 
@@ -341,7 +341,7 @@ def test_the_report_refuses_an_output_folder_linked_elsewhere(tmp_path, capsys):
     elsewhere.mkdir()
     os.symlink(elsewhere, tmp_path / "out")
     with pytest.raises(SystemExit) as err:
-        report_main([str(tmp_path / "runs"), "--out", str(tmp_path / "out"), "--reps", "10"])
+        report_main([str(tmp_path / "runs"), "--out", str(tmp_path / "out")])
     assert err.value.code == 2 and "symbolic link" in capsys.readouterr().err
     assert not any(elsewhere.iterdir())
 

@@ -52,7 +52,7 @@ def test_tiny_sweep_trains_and_evaluates_every_cell(tiny_sweep):
 
 
 def test_report_of_a_sweep_has_every_cell_beside_the_paper(tiny_sweep, tmp_path):
-    report = build_report([tiny_sweep], tmp_path, reps=50, window=1)
+    report = build_report([tiny_sweep], tmp_path, window=1)
     tables = pd.read_csv(tmp_path / "tables.csv")
     assert len(tables) == 4 * 6  # 4 cells x the paper's 4 metrics and our 2 beside them
     ours = tables["metric"].isin(["lc_freq", "collisions_per_cav"])
@@ -62,15 +62,20 @@ def test_report_of_a_sweep_has_every_cell_beside_the_paper(tiny_sweep, tmp_path)
     assert "Table 4: MADQN" in text and "Table 5: IPPO" in text and "missing" not in text.split("##")[3]
     assert "`best` model" in text and "per CAV-step" in text
     claims = pd.read_csv(tmp_path / "claims.csv")
-    assert len(claims) == 8 and claims["claim"].str.contains("stability").any()
-    assert claims["claim"].str.contains("collisions_per_cav").any()
+    assert len(claims) == 10 and claims["claim"].str.contains("stability").any()
+    assert claims["claim"].str.contains("collisions per CAV").any()
+    assert claims["claim"].str.contains("Avg. Speed").any() and claims["claim"].str.contains("CR's return").any()
+    # one seed a cell: nothing can be decided, and nothing is counted as a loss
+    assert (claims["untestable"] == claims[["supported", "contradicted", "undecided", "untestable"]]
+            .sum(axis=1)).all()
     assert set(pd.read_csv(tmp_path / "stability.csv")["algo"]) == {"ippo", "madqn"}  # one row per run
     assert "episodes_to_threshold" in pd.read_csv(tmp_path / "convergence.csv").columns
     run = tiny_sweep / "runs" / "ippo_dr_p0.5_s0"
     trials = pd.read_csv(own_eval_dir(run, load_config(run)) / "trials.csv")
     row = tables[(tables["algo"] == "ippo") & (tables["reward"] == "dr") & (tables["metric"] == "avg_speed")]
     assert row["mean"].iloc[0] == trials[trials["model"] == "best"]["avg_speed"].mean()  # best's, said so
-    assert len(pd.read_csv(tmp_path / "improvement.csv")) == 2  # DR > GR, per algorithm
+    comparisons = pd.read_csv(tmp_path / "comparisons.csv")
+    assert len(comparisons) == 2 * 6 and set(comparisons["comparison"]) == {"dr-gr"}  # per algorithm, metric
     for png in ("fig3_return.png", "fig3_success.png", "fig3_collisions.png"):
         assert (tmp_path / png).stat().st_size > 0
 
@@ -79,7 +84,7 @@ def test_report_marks_cells_without_an_evaluation_as_missing(tiny_sweep, tmp_pat
     partial = tmp_path / "partial"
     shutil.copytree(tiny_sweep, partial)
     shutil.rmtree(partial / "runs" / "ippo_gr_p0.5_s0" / "eval")
-    build_report([partial], tmp_path / "report", reps=50, window=1)
+    build_report([partial], tmp_path / "report", window=1)
     missing = pd.read_csv(tmp_path / "report" / "missing.csv")
     assert missing[["algo", "reward"]].values.tolist() == [["ippo", "gr"]]
     assert "| 50% | GR | 0/1 | missing" in (tmp_path / "report" / "report.md").read_text()
@@ -90,7 +95,7 @@ def test_report_of_a_sweep_with_no_evaluation_yet_lists_every_cell_as_missing(ti
     shutil.copytree(tiny_sweep, partial)
     for run in (partial / "runs").iterdir():
         shutil.rmtree(run / "eval")
-    build_report([partial], tmp_path / "report", reps=50, window=1)
+    build_report([partial], tmp_path / "report", window=1)
     assert len(pd.read_csv(tmp_path / "report" / "missing.csv")) == 4
 
 
@@ -186,10 +191,11 @@ def test_report_of_plain_run_folders_and_of_two_profiles_keeps_them_apart(tiny_s
     cfg["profile"] = "authors"
     (other / "config.yaml").write_text(yaml.safe_dump(cfg))
     (other / "eval" / "greedy_paper_p0.5_f250").rename(other / "eval" / "greedy_authors_p0.5_f250")
-    index = build_report([runs], tmp_path / "report", reps=50, window=1)
-    assert "[authors](authors/report.md)" in index.read_text()
-    paper = pd.read_csv(tmp_path / "report" / "paper" / "tables.csv")
-    authors = pd.read_csv(tmp_path / "report" / "authors" / "tables.csv")
+    index = build_report([runs], tmp_path / "report", window=1)
+    assert "[authors + " in index.read_text()  # the setting: the profile and what the run changes
+    paper, = (tmp_path / "report").glob("paper+*")
+    authors, = (tmp_path / "report").glob("authors+*")
+    paper, authors = pd.read_csv(paper / "tables.csv"), pd.read_csv(authors / "tables.csv")
     assert len(paper) == 3 * 6 and len(authors) == 1 * 6  # never merged into one cell
 
 

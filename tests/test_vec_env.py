@@ -28,7 +28,16 @@ def random_legal(masks, rng):
     return np.array([rng.choice(np.flatnonzero(m)) for m in masks])
 
 
-def test_truncation_at_episode_end_and_termination_at_exit(venv):
+def test_truncation_at_episode_end_and_termination_at_exit_under_the_vehicle_horizon():
+    venv = make_vec_env(CFG, "dr", n_envs=1, horizon="vehicle")
+    venv.seed(0)
+    try:
+        _check_ends(venv)
+    finally:
+        venv.close()
+
+
+def _check_ends(venv):
     rng = np.random.default_rng(0)
     venv.reset()
     exits = 0

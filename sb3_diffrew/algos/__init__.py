@@ -310,7 +310,7 @@ def check_vec_env(vec_env: str, algo: str, reward) -> None:
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
                   n_envs: int = 1, n_seats: int = 8, env_in_learner: bool = False,
                   reward_state: dict | None = None, training: bool = True, vec_env: str = "seats",
-                  decision_interval: int = 1, seat_order: str = "stable"):
+                  decision_interval: int = 1, seat_order: str = "stable", horizon: str = "team"):
     """The VecEnv stack ``algo`` reads, built by the vector layer from its spec
     (:func:`sb3_diffrew.vec_stack.build_vec_stack`). Training, training-time evaluation and
     ``evaluate.py`` all build it here."""
@@ -322,7 +322,8 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
                            normalize_reward=bool(hp.get("normalize_reward")), gamma=hp["gamma"],
                            n_envs=n_envs, n_seats=n_seats, env_in_learner=env_in_learner,
                            reward_state=reward_state, training=training, vec_env=vec_env,
-                           decision_interval=decision_interval, seat_order=seat_order, algo=algo)
+                           decision_interval=decision_interval, seat_order=seat_order, horizon=horizon,
+                           algo=algo)
 
 
 def family(algo: str) -> str:

@@ -37,6 +37,8 @@ from sb3_diffrew.rewards import REWARDS, RewardConfig, check_reward
 from sb3_diffrew.rewards.wrappers import RewardError
 from sb3_diffrew.run import (
     RunConfig,
+    check_collision_bound,
+    check_horizon,
     check_no_symlinks,
     check_run_name,
     check_seed,
@@ -49,7 +51,7 @@ from sb3_diffrew.run import (
     save_config,
     validate_loaded,
 )
-from sb3_diffrew.seats import SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
+from sb3_diffrew.seats import HORIZONS, SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
 from sb3_diffrew.vec_stack import VEC_ENVS
 
 DEFAULT_EPISODES = 2000  # the budget of docs/learning.md's 3-seed comparisons
@@ -115,6 +117,14 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--seat-order", choices=SEAT_ORDERS, default=run.seat_order,
                    help="how seats follow the CAVs: stable, or the authors' position (re-sorted by "
                         "position every step; looks like a bug, off in every profile)")
+    p.add_argument("--horizon", choices=HORIZONS, default=None,
+                   help="what a leaving CAV's return runs to: team (the team's reward to the team's "
+                        "episode end, the paper's team problem) or vehicle (until it leaves); default "
+                        "team, vehicle with --vec-env supersuit (docs/training.md)")
+    p.add_argument("--best-collision-bound", type=float, default=run.best_collision_bound,
+                   help="best: the most successful training-time evaluation with at most this many "
+                        "collisions per CAV (none within it: the fewest collisions); a negative value "
+                        "picks on success alone")
     p.add_argument("--decision-interval", type=int, default=run.decision_interval, metavar="K",
                    help="simulation steps (0.1 s) per decision: 1 is the paper's; K > 1 takes a lane "
                         "change in the first of K steps and the speed action in all (beyond the paper, "
@@ -162,8 +172,9 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 # The config.yaml keys a --config file may set that are flags too (the flag, if given, wins).
 FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seats", "device",
               "checkpoint_every", "eval_every", "eval_episodes", "video_every", "decision_interval",
-              "seat_order", "vec_env")
+              "seat_order", "vec_env", "horizon", "best_collision_bound")
 FILE_SECTIONS = ("env", "reward_config", "hyperparams")
+FILE_NULLABLE = ("best_collision_bound",)  # null: best on success alone
 FILE_IGNORED = ("schedule",)  # recomputed from the rest
 
 
@@ -187,8 +198,10 @@ def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, A
             continue
         value, action = values[key], actions[key]
         kind = action.type or str
-        if value is None and action.default is None:
+        if value is None and (action.default is None or key in FILE_NULLABLE):
             continue
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = values[key] = float(value)
         if isinstance(value, bool) or not isinstance(value, kind):
             raise ValueError(f"--config {path}: {key}={value!r} must be {kind.__name__}")
         if action.choices is not None and value not in action.choices:
@@ -249,13 +262,18 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
         n_seats = args.n_seats if args.n_seats is not None else \
             RUN_PROFILES[args.profile].get("n_seats") or default_n_seats(env_config)
     check_n_seats(n_seats, env_config)
+    horizon = args.horizon or ("vehicle" if args.vec_env == "supersuit" else "team")
+    check_horizon(horizon, args.algo, args.vec_env)
+    bound = args.best_collision_bound
+    bound = None if bound is None or bound < 0 else float(bound)
+    check_collision_bound(bound)
     return RunConfig(algo=args.algo, reward=args.reward, profile=args.profile, seed=args.seed,
                      episodes=episodes,
                      n_envs=args.n_envs, n_seats=n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                      video_every=args.video_every, decision_interval=args.decision_interval,
-                     seat_order=args.seat_order,
+                     seat_order=args.seat_order, horizon=horizon, best_collision_bound=bound,
                      vec_env=args.vec_env, env=env,
                      reward_config=reward_config, hyperparams=hyperparams, schedule=schedule)
 

@@ -5,7 +5,7 @@
 Writes (one per profile, when runs of several are given) ``report.md`` with, beside it,
 ``fig3_return.png`` (CR's return bias-corrected: its centering added back, as the paper's
 Figure 3), ``fig3_success.png``, ``fig3_collisions.png`` and the tables as CSV (``tables.csv``,
-``improvement.csv``, ``convergence.csv``, ``stability.csv``, ``claims.csv``, ``missing.csv``).
+``comparisons.csv``, ``convergence.csv``, ``stability.csv``, ``claims.csv``, ``missing.csv``).
 Tables use each run's ``best`` model (the paper's "optimal model"), its ``final`` where a run
 has no ``best`` evaluated.
 Partial sweeps work: missing cells are listed and shown as missing.
@@ -16,39 +16,49 @@ from __future__ import annotations
 from pathlib import Path
 
 from .claims import judge_claims
-from .collect import Collected, collect, run_profiles
+from .collect import Collected, collect, run_settings
 from .figures import figure
 from .markdown import render
-from .stats import cell_table, convergence_episodes, improvement_table, stability
+from .stats import cell_table, comparison_table, convergence_episodes, stability
 
 __all__ = ["build_report", "collect"]
 
 
-def build_report(paths: list[Path], out: Path, reps: int = 2000, window: int = 50,
+def build_report(paths: list[Path], out: Path, window: int = 50,
                  threshold: float = 60.0) -> Path:
     """Everything above, into ``out``; returns the path of ``report.md``. Runs of several
-    profiles give one report per profile in ``out/<profile>/`` and an index in ``out``.
+    settings (profiles, or what a run changes from its profile: ``sb3_diffrew.settings``) give
+    one report per setting in ``out/<profile>[+<digest>]/`` and an index in ``out``.
     ``threshold``: the success (%) every cell's convergence is timed to."""
-    profiles = run_profiles(paths) or ["paper"]
-    if len(profiles) == 1:
-        return _build(collect(paths, profiles[0]), paths, out, reps, window, threshold)
+    settings = run_settings(paths) or ["paper"]
+    if len(settings) == 1:
+        return _build(collect(paths, settings[0]), paths, out, window, threshold)
     out.mkdir(parents=True, exist_ok=True)
-    links = [f"- [{p}]({p}/report.md)" for p in profiles
-             if _build(collect(paths, p), paths, out / p, reps, window, threshold)]
+    links = [f"- [{s}]({folder_of(s)}/report.md)" for s in settings
+             if _build(collect(paths, s), paths, out / folder_of(s), window, threshold)]
     index = out / "report.md"
-    index.write_text("# Reports, one per profile\n\n" + "\n".join(links) + "\n")
+    index.write_text("# Reports, one per setting (runs of two settings are never pooled)\n\n"
+                     + "\n".join(links) + "\n")
     return index
 
 
-def _build(data: Collected, paths: list[Path], out: Path, reps: int, window: int,
+def folder_of(setting: str) -> str:
+    """A setting's report folder: its profile, and a digest of what it changes from it."""
+    import hashlib
+
+    profile, _, changes = setting.partition(" + ")
+    return profile if not changes else f"{profile}+{hashlib.sha1(changes.encode()).hexdigest()[:8]}"
+
+
+def _build(data: Collected, paths: list[Path], out: Path, window: int,
            threshold: float) -> Path:
     out.mkdir(parents=True, exist_ok=True)
-    cells = cell_table(data, reps)
-    improvement = improvement_table(data, reps)
+    cells = cell_table(data)
+    comparisons = comparison_table(data)
     convergence = convergence_episodes(data, window, threshold)
-    claims = judge_claims(data, cells, window, improvement, threshold)
+    claims = judge_claims(data, window, threshold)
     missing = data.missing()
-    for name, frame in (("tables", cells), ("improvement", improvement), ("convergence", convergence),
+    for name, frame in (("tables", cells), ("comparisons", comparisons), ("convergence", convergence),
                         ("stability", stability(data, window)), ("claims", claims), ("missing", missing)):
         frame.to_csv(out / f"{name}.csv", index=False)
     figures = {}
@@ -57,6 +67,6 @@ def _build(data: Collected, paths: list[Path], out: Path, reps: int, window: int
                              ("collisions_per_cav", "fig3_collisions.png")):
             figures[column] = figure(data, column, out / name, window).name
     path = out / "report.md"
-    path.write_text(render(data, cells, improvement, claims, missing, figures, paths, reps, window))
+    path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window))
     return path
 

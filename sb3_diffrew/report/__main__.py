@@ -1,4 +1,4 @@
-"""python -m sb3_diffrew.report PATHS... [--out DIR] [--reps N] [--smooth EPISODES]"""
+"""python -m sb3_diffrew.report PATHS... [--out DIR] [--smooth EPISODES] [--threshold PCT]"""
 
 from __future__ import annotations
 
@@ -17,20 +17,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("paths", nargs="+", type=Path, help="sweep folders, folders of runs, or run folders")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: <sweep>/report for one sweep folder, else report/)")
-    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of each interval")
     p.add_argument("--smooth", type=int, default=50, help="episodes in the training curves' rolling mean")
     p.add_argument("--threshold", type=float, default=60.0,
                    help="training success (%%) every cell's convergence is timed to")
     args = p.parse_args(argv)
-    if args.reps < 10 or args.smooth < 1 or not 0 < args.threshold <= 100:
-        p.error("--reps must be >= 10, --smooth >= 1 and --threshold in (0, 100]")
+    if args.smooth < 1 or not 0 < args.threshold <= 100:
+        p.error("--smooth must be >= 1 and --threshold in (0, 100]")
     out = args.out
     if out is None:
         single = len(args.paths) == 1 and (args.paths[0] / "sweep.yaml").exists()
         out = args.paths[0] / "report" if single else Path("report")
     try:
         check_no_symlinks(out)  # the report is written there: never through a planted link
-        path = build_report(args.paths, out, args.reps, args.smooth, args.threshold)
+        path = build_report(args.paths, out, args.smooth, args.threshold)
     except (FileNotFoundError, ValueError) as err:
         p.error(str(err))
     print(f"report: {path}")

@@ -12,6 +12,7 @@ import yaml
 
 from ..metrics import METRIC_NAMES
 from ..run import CONFIG_FILE, EVAL_DIR, load_config, own_eval_dir
+from ..settings import setting_label
 
 CELL_KEYS = ["algo", "penetration", "reward"]
 CURVE_COLUMNS = ["episode", "team_return", "success_rate", "collisions_per_cav"]
@@ -29,6 +30,7 @@ class Collected:
     runs: list[Path] = field(default_factory=list)
     protocol: set[tuple[int, int]] = field(default_factory=set)  # (trials, episodes) seen
     profile: str = "paper"
+    setting: str = "paper"  # sb3_diffrew.settings.setting_label of every run here
 
     def missing(self) -> pd.DataFrame:
         """Expected cells (with seed) that have no evaluation."""
@@ -56,23 +58,25 @@ def find_run_folders(paths: list[Path]) -> tuple[list[Path], list[dict]]:
     return runs, specs
 
 
-def run_profiles(paths: list[Path]) -> list[str]:
-    """The profiles (``paper``, ``authors``) of the runs under ``paths``."""
+def run_settings(paths: list[Path]) -> list[str]:
+    """The settings (``sb3_diffrew.settings.setting_label``: a profile and what a run changes
+    from it) of the runs under ``paths``, profiles' own first."""
     found = set()
     for run in find_run_folders(paths)[0]:
         try:
-            found.add(load_config(run).profile)
+            found.add(setting_label(load_config(run)))
         except (ValueError, FileNotFoundError):
             continue
-    return sorted(found)
+    return sorted(found, key=lambda s: (" + " in s, s))
 
 
-def collect(paths: list[Path], profile: str | None = None) -> Collected:
-    """The runs under ``paths`` (of ``profile`` only, if given: runs of two profiles are two
+def collect(paths: list[Path], setting: str | None = None) -> Collected:
+    """The runs under ``paths`` (of ``setting`` only, if given: runs of two settings are two
     experiments, never one cell)."""
     runs, specs = find_run_folders(paths)
     if not runs:
         raise FileNotFoundError(f"no run folder (with {CONFIG_FILE}) found in {[str(p) for p in paths]}")
+    profile = setting.split(" + ")[0] if setting is not None else None
     if profile is not None:
         specs = [s for s in specs if s.get("profile", "paper") == profile]
     trial_frames, curves, seen, protocol = [], {}, {}, set()
@@ -82,7 +86,7 @@ def collect(paths: list[Path], profile: str | None = None) -> Collected:
         except (ValueError, FileNotFoundError) as err:
             print(f"warning: skipped {run}: {err}", file=sys.stderr)
             continue
-        if profile is not None and cfg.profile != profile:
+        if setting is not None and setting_label(cfg) != setting:
             continue
         key = (cfg.algo, float(cfg.env["penetration"]), cfg.reward, int(cfg.seed))
         if key in seen:  # the same cell twice (runs/* holds repeats): the newer one counts
@@ -97,7 +101,7 @@ def collect(paths: list[Path], profile: str | None = None) -> Collected:
     trials = pd.concat(trial_frames, ignore_index=True) if trial_frames else \
         pd.DataFrame(columns=[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"])
     return Collected(trials, curves, expected_grid(specs, list(seen)), list(seen.values()), protocol,
-                     profile or "paper")
+                     profile or "paper", setting or profile or "paper")
 
 
 def _read_run(run: Path, cfg, key, curves: dict, trial_frames: list, protocol: set) -> None:

@@ -45,46 +45,57 @@ def algo_table(cells: pd.DataFrame, grid: pd.DataFrame, algo: str) -> str:
             paper = "" if math.isnan(r["paper_mean"]) else \
                 f"<br>paper {r['paper_mean']:.2f}±{r['paper_std']:.2f}{mark}"
             note = f"<br>{r['no_leader']}" if metric == "min_gap" and r.get("no_leader") else ""
-            parts.append(f"**{_num(r['mean'], d)}±{_num(r['std'], d)}**<br>IQM {_num(r['iqm'], d)} "
-                         f"[{_num(r['ci_low'], d)}, {_num(r['ci_high'], d)}]<br>per seed {r['per_seed']}"
-                         f"{paper}{note}")
+            interval = "no interval (1 seed)" if math.isnan(r["ci_low"]) else \
+                f"[{_num(r['ci_low'], d)}, {_num(r['ci_high'], d)}]"
+            parts.append(f"**{_num(r['mean'], d)}±{_num(r['std'], d)}**<br>seeds {_num(r['seed_mean'], d)} "
+                         f"{interval}<br>per seed {r['per_seed']}{paper}{note}")
         seeds = int(rows["seeds"].iloc[0])
         lines.append(f"| {100 * pen:.0f}% | {reward.upper()} | {seeds}/{seeds_expected[(pen, reward)]} | "
                      + " | ".join(parts) + " |")
     return "\n".join(lines)
 
 
-def render(data: Collected, cells: pd.DataFrame, improvement: pd.DataFrame, claims: pd.DataFrame,
-           missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], reps: int,
-           window: int) -> str:
+def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, claims: pd.DataFrame,
+           missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], window: int) -> str:
     protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
+    totals = claims[["supported", "contradicted", "undecided", "untestable"]].sum() if len(claims) else None
     out = [f"# Report: {', '.join(str(p) for p in paths)} (profile {data.profile})", "",
-           f"{len(data.runs)} run folders of profile `{data.profile}`; "
+           f"Setting: `{data.setting}` (what these runs change from the profile's defaults; runs of "
+           "another setting are in another report).", "",
+           f"{len(data.runs)} run folders of this setting; "
            f"{data.trials['run'].nunique() if len(data.trials) else 0} "
            f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation.",
-           "", "Each run is judged by its `best` model (the paper's \"optimal model\": the highest "
-           "greedy success in training's fixed-seed evaluations), or its `final` one where no "
-           "`best` was evaluated, in the evaluation of the cell's own setting (greedy, its "
-           "profile, penetration and density: `eval/greedy_<profile>_p<pen>_f<flow>/`); side "
-           "evaluations in other settings are not read. Each cell: **ours, mean ± std over "
-           "seeds x trials**; the "
-           "interquartile mean with a 95 % stratified-bootstrap confidence interval over seeds "
-           f"(rliable, {reps} resamples); per seed, mean ± std over its trials (the paper's "
-           "statistic: its ± is 3 trials of one model). "
+           "", "Each run is judged by its `best` model (the paper's \"optimal model\", picked on "
+           "training's fixed-seed evaluations), or its `final` one where no `best` was evaluated, in the "
+           "evaluation of the cell's own setting (greedy, its profile, penetration and density: "
+           "`eval/greedy_<profile>_p<pen>_f<flow>/`); side evaluations in other settings are not read. "
+           "Each cell: **ours, mean ± std over seeds x trials** (the paper's statistic); the mean of the "
+           "seed means with a 95 % Student-t interval over seeds (a seed's trials evaluate one model, so "
+           "seeds are the replicates; no interval with one seed); per seed, mean ± std over its trials. "
            "Paper: its Tables 3-5; † marks a paper value outside our interval. The paper's LC. "
            "Freq. values (0.01-0.67) fit lane changes per CAV-step (Eq. 28), not its header's "
            "\"times/min\" (a CAV that needs one change in ~20 s makes >= 1.7 per minute), so they "
            "are compared per CAV-step, with per-minute beside. Collisions per CAV are ours: the paper "
            "has no such column, but a policy that succeeds by colliding is not better.", "",
            "## The paper's claims, judged from these runs", "",
-           claims.to_markdown(index=False), ""]
+           "In each cell (algorithm, penetration) a claim is *supported* when the 95 % interval of "
+           "every difference it needs (DR - GR, DR - CR: Welch, over seeds) excludes 0 on its side, "
+           "*contradicted* when one excludes 0 on the other side, *undecided* when one includes 0, "
+           "*untestable* with fewer than 2 seeds a side (or, for convergence, no run reaching the "
+           "level)."]
+    if totals is not None:
+        counted = ", ".join(f"{int(totals[v])} {v}" for v in totals.index)
+        out += ["", f"Over all claims and cells: {counted}."]
+    out += ["", claims.to_markdown(index=False), ""]
     for algo in sorted(data.grid["algo"].unique(), key=lambda a: TABLE_NUMBER.get(a, 9)):
         number = TABLE_NUMBER.get(algo)
         title = f"Table {number}: {algo.upper()}" if number else algo.upper()
+        if algo == "ippo":
+            title += " (IPPO is not in the paper: its rows stand beside the paper's MAPPO values)"
         out += [f"## {title}", "", algo_table(cells, data.grid, algo), ""]
-    out += ["## Probability that DR beats GR / CR on success rate", "",
-            "rliable's probability of improvement over (seed x trial) scores, 95 % CI.", ""]
-    out += [improvement.round(3).to_markdown(index=False) if len(improvement) else "no cell has DR and "
+    out += ["## DR against GR and CR, per cell and metric", "",
+            "The difference of seed means with its 95 % Welch interval and the verdict.", ""]
+    out += [comparisons.round(4).to_markdown(index=False) if len(comparisons) else "no cell has DR and "
             "another reward evaluated", ""]
     if figures:
         out += [f"## Figure 3: training curves (rolling mean over {window} episodes)", ""]

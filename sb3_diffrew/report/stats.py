@@ -1,9 +1,15 @@
-"""Aggregates over seeds x trials, interval estimates (rliable), and the paper's claims.
+"""Aggregates over seeds x trials, interval estimates over seeds, and the tests of the claims.
+
+A seed's trials evaluate one trained model, so they are not independent replicates of the
+experiment: every interval here is over seeds, each seed summarised by the mean of its
+trials (``seed_values``).
 
 - mean +- std: over every (seed, trial) value of a cell, as the paper's Tables 3-5;
-- IQM: rliable's interquartile mean of the (seed x trial) matrix, with a 95 % stratified
-  bootstrap confidence interval that resamples seeds within each trial index;
-- P(DR > X): rliable's probability of improvement on success rate, over the same matrices;
+- the cell's 95 % interval: Student t over its seed means (none with fewer than 2 seeds);
+- a comparison (DR - GR, DR - CR): the difference of seed means with a 95 % Welch interval;
+  its verdict is ``supported`` (the interval excludes 0 on DR's side), ``contradicted`` (on the
+  other side), ``undecided`` (it includes 0) or ``untestable`` (fewer than 2 seeds a side, or
+  nothing to compare); ``tests/test_report_stats.py`` checks the coverage on known truths;
 - the paper's statistic: per seed, mean +- std over its trials (the paper's ± is 3 trials of
   one "optimal model");
 - convergence: per seed, the first episode at which the smoothed training success (a full
@@ -38,34 +44,52 @@ def paper_tables() -> pd.DataFrame:
         return pd.read_csv(fh)
 
 
-def score_matrix(cell: pd.DataFrame, metric: str) -> np.ndarray:
-    """(seeds, trials) values of one cell; trials that lack the metric (NaN: no gap observed)
-    are dropped, falling back to a one-column matrix of whatever is finite."""
-    table = cell.pivot_table(index="seed", columns="trial", values=metric, aggfunc="mean", dropna=False)
-    values = table.to_numpy(dtype=float)
-    if np.isfinite(values).all():
-        return values
-    finite = values[np.isfinite(values)]
-    return finite.reshape(-1, 1)
+def seed_values(cell: pd.DataFrame, metric: str) -> np.ndarray:
+    """One value per seed: the mean of its finite trials (seeds without one are left out)."""
+    per_seed = cell.groupby("seed")[metric].mean()
+    values = per_seed.to_numpy(dtype=float)
+    return values[np.isfinite(values)]
 
 
-def iqm_interval(matrix: np.ndarray, reps: int, seed: int = 0) -> tuple[float, float, float]:
-    from rliable import library as rly
-    from rliable import metrics
+def difference_interval(x: np.ndarray, y: np.ndarray, level: float = 0.95) -> tuple[float, float, float]:
+    """mean(x) - mean(y) with a Welch t interval (seeds of two cells are independent runs);
+    NaN bounds where a side has fewer than 2 seeds."""
+    from scipy import stats as st
 
-    if matrix.size == 0:
+    x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+    if not len(x) or not len(y):
         return math.nan, math.nan, math.nan
-    np.random.seed(seed)  # rliable's bootstrap draws from numpy's global generator
-    point, interval = rly.get_interval_estimates(
-        {"x": matrix}, lambda m: np.array([metrics.aggregate_iqm(m)]), reps=reps)
-    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+    diff = float(x.mean() - y.mean())
+    if len(x) < 2 or len(y) < 2:
+        return diff, math.nan, math.nan
+    vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+    se = math.sqrt(vx + vy)
+    if se == 0.0:
+        return diff, diff, diff
+    df = (vx + vy) ** 2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
+    half = float(st.t.ppf(0.5 + level / 2, df) * se)
+    return diff, diff - half, diff + half
 
 
-CELL_COLUMNS = ["algo", "penetration", "reward", "metric", "seeds", "values", "mean", "std", "iqm", "ci_low",
-                "ci_high", "paper_mean", "paper_std", "no_leader", "per_seed", "paper_outside_ci"]
+VERDICTS = ("supported", "contradicted", "undecided", "untestable")
 
 
-def cell_table(data: Collected, reps: int = 2000) -> pd.DataFrame:
+def judged(lo: float, hi: float, higher_is_better: bool) -> str:
+    """A comparison's verdict from the interval of (DR - other) (module docstring)."""
+    if math.isnan(lo) or math.isnan(hi):
+        return "untestable"
+    if (lo > 0) if higher_is_better else (hi < 0):
+        return "supported"
+    if (hi < 0) if higher_is_better else (lo > 0):
+        return "contradicted"
+    return "undecided"
+
+
+CELL_COLUMNS = ["algo", "penetration", "reward", "metric", "seeds", "values", "mean", "std", "seed_mean",
+                "ci_low", "ci_high", "paper_mean", "paper_std", "no_leader", "per_seed", "paper_outside_ci"]
+
+
+def cell_table(data: Collected) -> pd.DataFrame:
     """One row per (algo, penetration, reward, metric): ours beside the paper's."""
     paper = paper_tables().set_index([*CELL_KEYS, "metric"])
     rows = []
@@ -74,8 +98,7 @@ def cell_table(data: Collected, reps: int = 2000) -> pd.DataFrame:
             if metric not in cell.columns:  # evaluations from before the column existed
                 continue
             values = cell[metric].to_numpy(dtype=float)
-            matrix = score_matrix(cell, metric)
-            iqm, lo, hi = iqm_interval(matrix, reps)
+            seed_mean, lo, hi = mean_interval(seed_values(cell, metric))
             key = (family(algo), float(pen), reward, PAPER_METRIC.get(metric, metric))
             paper_mean = float(paper.loc[key, "mean"]) if key in paper.index else math.nan
             paper_std = float(paper.loc[key, "std"]) if key in paper.index else math.nan
@@ -89,7 +112,7 @@ def cell_table(data: Collected, reps: int = 2000) -> pd.DataFrame:
                          "seeds": int(cell["seed"].nunique()), "values": int(np.isfinite(values).sum()),
                          "mean": float(np.nanmean(values)) if np.isfinite(values).any() else math.nan,
                          "std": float(np.nanstd(values)) if np.isfinite(values).any() else math.nan,
-                         "iqm": iqm, "ci_low": lo, "ci_high": hi,
+                         "seed_mean": seed_mean, "ci_low": lo, "ci_high": hi,
                          "paper_mean": paper_mean, "paper_std": paper_std,
                          "no_leader": no_leader,
                          "per_seed": "; ".join(f"s{seed}: {m:.4g}±{0.0 if math.isnan(sd) else sd:.2g}"
@@ -99,29 +122,34 @@ def cell_table(data: Collected, reps: int = 2000) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=CELL_COLUMNS)
 
 
-def improvement_table(data: Collected, reps: int = 2000) -> pd.DataFrame:
-    """P(DR > GR) and P(DR > CR) on success rate, per (algo, penetration), with 95 % CIs."""
-    from rliable import library as rly
-    from rliable import metrics
+COMPARISON_COLUMNS = ["algo", "penetration", "metric", "comparison", "difference", "ci_low", "ci_high",
+                      "seeds", "verdict"]
 
+
+def comparison_table(data: Collected) -> pd.DataFrame:
+    """DR - GR and DR - CR per (algo, penetration, metric): the difference of seed means with
+    its 95 % Welch interval, the seeds each side has, and the verdict."""
     rows = []
+    if not len(data.trials):
+        return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
     for (algo, pen), group in data.trials.groupby(["algo", "penetration"]):
-        by_reward = {r: score_matrix(c, "success_rate") for r, c in group.groupby("reward")}
-        for other in ("gr", "cr"):
-            if "dr" not in by_reward or other not in by_reward:
+        by_reward = dict(list(group.groupby("reward")))
+        if "dr" not in by_reward:
+            continue
+        for metric in TABLE_METRICS:
+            if metric not in group.columns:
                 continue
-            x, y = by_reward["dr"], by_reward[other]
-            if x.shape[1] != y.shape[1]:  # trial counts differ: compare all values as one task
-                x, y = x.reshape(-1, 1), y.reshape(-1, 1)
-            np.random.seed(0)
-            point, interval = rly.get_interval_estimates(
-                {"p": (x, y)}, metrics.probability_of_improvement, reps=reps)
-            rows.append({"algo": algo, "penetration": float(pen), "comparison": f"dr>{other}",
-                         "probability": float(np.squeeze(point["p"])),
-                         "ci_low": float(np.squeeze(interval["p"][0])),
-                         "ci_high": float(np.squeeze(interval["p"][1]))})
-    return pd.DataFrame(rows, columns=["algo", "penetration", "comparison", "probability",
-                                       "ci_low", "ci_high"])
+            dr = seed_values(by_reward["dr"], metric)
+            for other in ("gr", "cr"):
+                if other not in by_reward:
+                    continue
+                x = seed_values(by_reward[other], metric)
+                diff, lo, hi = difference_interval(dr, x)
+                rows.append({"algo": algo, "penetration": float(pen), "metric": metric,
+                             "comparison": f"dr-{other}", "difference": diff, "ci_low": lo, "ci_high": hi,
+                             "seeds": f"{len(dr)} vs {len(x)}",
+                             "verdict": judged(lo, hi, HIGHER_IS_BETTER[metric])})
+    return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
 def smoothed(series: pd.Series, window: int) -> pd.Series:
@@ -172,7 +200,7 @@ def stability(data: Collected, window: int, column: str = "success_rate") -> pd.
 
 
 def mean_interval(values: np.ndarray) -> tuple[float, float, float]:
-    """Mean over seeds with a 95 % Student-t interval (a point where there is one seed)."""
+    """Mean over seeds with a 95 % Student-t interval (NaN bounds with fewer than 2 seeds)."""
     from scipy import stats as st
 
     values = values[np.isfinite(values)]
@@ -180,6 +208,6 @@ def mean_interval(values: np.ndarray) -> tuple[float, float, float]:
         return math.nan, math.nan, math.nan
     mean = float(values.mean())
     if len(values) < 2:
-        return mean, mean, mean
+        return mean, math.nan, math.nan
     half = float(st.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values)))
     return mean, mean - half, mean + half

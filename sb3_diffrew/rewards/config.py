@@ -14,7 +14,9 @@ DR_NORMS = ("mean", "n+1")
 DR_SAFETY = ("collision", "headway", "none")
 DR_ARRIVALS = ("once", "zone", "none")
 DR_SPEED_REFERENCES = ("post", "prev")
-DR_LANE_CHANGE_COSTED = ("all", "not_toward")
+LANE_CHANGE_COSTED = ("all", "not_toward")
+# Names that changed: an old config.yaml or --set reads as the new name.
+RENAMED = {"dr_lane_change_cost": "lane_change_cost", "dr_lane_change_cost_on": "lane_change_cost_on"}
 DR_ARRIVAL_LANES = ("post", "pre")
 
 
@@ -93,14 +95,16 @@ class RewardConfig:
     dr_headway: float = 10.0
     """Bumper-to-bumper gap (m) to the leader under which ``headway`` counts: Flow's
     ``get_headway``, which the authors' code compares with 10."""
-    dr_lane_change_cost: float = 0.0
-    """Beyond the paper (0: the paper's DR): a cost per lane change of a CAV, taken like the
-    action term (summed over the acting CAVs, divided as ``dr_norm`` says). DR's lateral term
-    pays for a move toward a target lane, but a change that gains nothing costs nothing, so a
-    value method's greedy policy is indifferent between holding and weaving; this breaks the
-    tie (docs/learning.md)."""
-    dr_lane_change_cost_on: str = "all"
-    """Which lane changes ``dr_lane_change_cost`` charges: ``all``, or ``not_toward``: only
+    # --- every reward alike -----------------------------------------------------------------
+    lane_change_cost: float = 0.0
+    """Beyond the paper (0: the paper's rewards): a cost per lane change of a CAV, added to GR,
+    CR (before the centering), DR and a user's reward as component ``lane_change_cost``:
+    summed over the acting CAVs and divided by their number (DR: as ``dr_norm`` says, like its
+    action term). DR's lateral term pays for a move toward a target lane, but a change that
+    gains nothing costs nothing, so a value method's greedy policy is indifferent between
+    holding and weaving; this breaks the tie (docs/learning.md)."""
+    lane_change_cost_on: str = "all"
+    """Which lane changes ``lane_change_cost`` charges: ``all``, or ``not_toward``: only
     those that do not bring the CAV closer to its target lanes (leaving them, moving further
     away, or moving between them), so the changes a CAV needs stay free to explore."""
     dr_team: bool = True
@@ -128,8 +132,8 @@ class RewardConfig:
             raise ValueError(f"dr_zeta={self.dr_zeta!r} must be >= 0 (lateral decay of Eq. 21)")
         if self.dr_road_length is not None and self.dr_road_length <= 0:
             raise ValueError(f"dr_road_length={self.dr_road_length!r} must be > 0 or None")
-        if self.dr_lane_change_cost < 0:
-            raise ValueError(f"dr_lane_change_cost={self.dr_lane_change_cost!r} must be >= 0 "
+        if self.lane_change_cost < 0:
+            raise ValueError(f"lane_change_cost={self.lane_change_cost!r} must be >= 0 "
                              "(a cost per lane change)")
         for name in ("dr_keep_speed", "dr_arrival_zone", "dr_arrival_min_speed", "dr_headway"):
             if getattr(self, name) < 0:
@@ -138,7 +142,7 @@ class RewardConfig:
             raise ValueError(f"dr_flow_norm={self.dr_flow_norm!r} must be > 0 m/s or None")
         for name, allowed in (("dr_arrival_mode", DR_ARRIVALS), ("dr_arrival_lane", DR_ARRIVAL_LANES),
                               ("dr_keep_speed_on", DR_SPEED_REFERENCES),
-                              ("dr_lane_change_cost_on", DR_LANE_CHANGE_COSTED),
+                              ("lane_change_cost_on", LANE_CHANGE_COSTED),
                               ("dr_flow", DR_FLOWS), ("dr_norm", DR_NORMS), ("dr_safety", DR_SAFETY)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}={getattr(self, name)!r} is unknown: allowed are {allowed}")
@@ -147,6 +151,12 @@ class RewardConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RewardConfig:
         names = [f.name for f in dataclasses.fields(cls)]
+        values = dict(values)
+        for old, new in RENAMED.items():
+            if old in values:
+                if new in values and values[new] != values[old]:
+                    raise ValueError(f"reward config sets both {old} (the old name) and {new}: keep {new}")
+                values[new] = values.pop(old)
         unknown = set(values) - set(names)
         if unknown:
             raise ValueError(f"unknown reward config keys {sorted(unknown)}; allowed are {names}")

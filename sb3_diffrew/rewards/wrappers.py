@@ -39,6 +39,28 @@ class TeamRewardWrapper(BaseParallelWrapper):
     def team_reward(self, record: dict[str, Any]) -> Components:
         raise NotImplementedError
 
+    def costed_changes(self, record: dict[str, Any]) -> np.ndarray:
+        """Per acting CAV: whether this step's lane change is one ``lane_change_cost`` charges."""
+        changed = record["lane_change"] != 0
+        if self.reward_config.lane_change_cost_on == "all":
+            return changed
+        lo, hi = self._target_lo[record["goal"]], self._target_hi[record["goal"]]
+        before = record["lane_prev"]
+        return changed & (lateral_distance(before + record["lane_change"], lo, hi)
+                          >= lateral_distance(before, lo, hi))
+
+    def add_lane_change_cost(self, record: dict[str, Any], components: Components,
+                             per_cav: int | None = None) -> np.ndarray | None:
+        """``lane_change_cost`` as component ``lane_change_cost`` (absent at 0, so the paper's
+        rewards log what they always did): the charged changes over ``per_cav`` (default: the
+        acting CAVs). Returns which CAVs were charged, or None at 0."""
+        cost = self.reward_config.lane_change_cost
+        if not cost or not len(record["slots"]):
+            return None
+        changed = self.costed_changes(record)
+        components["lane_change_cost"] = -cost * float(changed.sum()) / (per_cav or len(changed))
+        return changed
+
     def agent_rewards(self, record: dict[str, Any], components: Components) -> np.ndarray | None:
         """Per acting CAV rewards (in ``record["slots"]`` order), or None: every CAV gets the
         team reward (the paper)."""
@@ -105,12 +127,14 @@ class GeneralReward(TeamRewardWrapper):
             if outcome:  # the slot's next vehicle starts with a clean history
                 self._last_change.pop(k, None)
         n_sat = int(np.sum(record["exit"] == "success"))
-        return {
+        components = {
             "speed": c.gr_w_speed * float(np.sum(record["road_v"])) / self._speed_limit / n,
             "intention": c.gr_w_intention * n_sat / n,
             "collision": c.gr_w_collision * record["n_collided"] / n,
             "lane_change": c.gr_w_lane_change * frequent / n,
         }
+        self.add_lane_change_cost(record, components)
+        return components
 
 
 class RewardCentering:
@@ -227,9 +251,6 @@ class DifferentiatedReward(TeamRewardWrapper):
         r_flow = (flow_sum if c.dr_flow == "sum" else
                   flow_sum / len(road_v) if len(road_v) else 0.0) / norm
         arrived = self._arrivals(record)
-        # only computed when it is paid: this runs on every env step
-        changed = self._costed_changes(record) if c.dr_lane_change_cost else None
-        self._terms = (r_a, r_p, arrived, changed)  # each CAV's own terms, for per-CAV credit
         per_cav = len(r_a) + 1 if c.dr_norm == "n+1" else len(r_a)
         components = {
             "action": w1 * float(sum(r_a)) / per_cav,
@@ -239,19 +260,9 @@ class DifferentiatedReward(TeamRewardWrapper):
             # the team's: every arrival; per-CAV credit: the mean over CAVs of their own
             "arrival": c.dr_arrival * float(arrived.sum() if c.dr_team else arrived.mean()),
         }
-        if c.dr_lane_change_cost:  # absent at 0, so the paper's DR logs what it always did
-            components["lane_change"] = -c.dr_lane_change_cost * float(changed.sum()) / per_cav
+        changed = self.add_lane_change_cost(record, components, per_cav)
+        self._terms = (r_a, r_p, arrived, changed)  # each CAV's own terms, for per-CAV credit
         return components
-
-    def _costed_changes(self, record: dict[str, Any]) -> np.ndarray:
-        """Per CAV: whether this step's lane change is one ``dr_lane_change_cost`` charges."""
-        changed = record["lane_change"] != 0
-        if self.reward_config.dr_lane_change_cost_on == "all":
-            return changed
-        lo, hi = self._target_lo[record["goal"]], self._target_hi[record["goal"]]
-        before = record["lane_prev"]
-        return changed & (lateral_distance(before + record["lane_change"], lo, hi)
-                          >= lateral_distance(before, lo, hi))
 
     def _arrivals(self, record: dict[str, Any]) -> np.ndarray:
         """Per CAV: 1 where the arrival reward pays this step."""
@@ -285,7 +296,7 @@ class DifferentiatedReward(TeamRewardWrapper):
         w1, w2 = c.dr_omega[:2]
         own = w1 * np.array(r_a, dtype=bool) + w2 * np.array(r_p) + c.dr_arrival * arrived
         if changed is not None:
-            own = own - c.dr_lane_change_cost * changed
+            own = own - c.lane_change_cost * changed
         return own + components["flow"] + components["safety"]
 
 
@@ -318,6 +329,7 @@ class CallableReward(TeamRewardWrapper):
         bad = {k: v for k, v in components.items() if not math.isfinite(v)}
         if bad:
             raise RewardError(f"{self._where()} returned non-finite values {bad}: a reward must be finite")
+        self.add_lane_change_cost(record, components)
         return components
 
     def _where(self) -> str:  # built only for an error: team_reward runs every step

@@ -1,0 +1,189 @@
+"""Train a set of runs, judge each as a driver, and keep their compact results in the repository.
+
+    python benchmarks/kept_runs.py --name objective --algos mappo madqn --rewards dr gr cr \\
+        --seeds 0 1 2 --episodes 2000 --variant "team=--horizon team" --variant "vehicle=--horizon vehicle" \\
+        [--args "madqn=--set normalize_reward=true"] [--jobs 2] [-- train.py arguments for every run]
+
+Each (algorithm, reward, variant, seed) is one ``train.py`` run, trained in
+``benchmarks/results/<name>_runs/`` (not kept: checkpoints), then its ``best`` and ``final``
+models are evaluated greedily with the evaluation protocol (``--trials`` x ``--episodes-eval``
+episodes, trial seeds 1000, 1001, ...). What a later reader needs is copied to
+``benchmarks/results/<name>/<run>/``, which is committed: ``config.yaml``, ``command.txt``,
+``progress.csv``, ``eval_progress.csv`` (the training-time evaluations), ``best.json``,
+``final.json`` and ``driver.csv`` (the two models' rows). A run whose ``driver.csv`` is kept is
+skipped, so the command resumes where a stopped one ended, on this machine or a fresh clone.
+``--jobs`` runs that many at a time (speed only: each run is the run ``train.py`` makes alone).
+
+Writes ``benchmarks/results/<name>.csv`` (every kept row) and ``<name>.md``: per algorithm,
+reward, variant and model, success, lane changes per CAV-minute and collisions per CAV as the
+mean over seeds with the lowest and highest seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import shlex
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import pandas as pd  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+KEPT_FILES = ("config.yaml", "command.txt", "progress.csv", "eval_progress.csv", "best.json", "final.json")
+DRIVER = "driver.csv"
+COLUMNS = ("run", "algo", "reward", "variant", "seed", "model", "model_episodes", "success_rate_mean",
+           "lc_freq_mean", "collisions_per_cav_mean", "avg_speed_mean", "trials", "episodes")
+
+
+def run_name(algo: str, reward: str, variant: str, seed: int) -> str:
+    return f"{algo}_{reward}_{variant}_s{seed}"
+
+
+def train_command(algo: str, reward: str, seed: int, variant_args: str, args, run_dir: Path) -> list[str]:
+    # --success-pick needs a checkpoint at each evaluation: both every 200 episodes (train.py's
+    # --eval-every), so they fall on the same episode counts
+    every = ["--checkpoint-every", "200"] if args.success_pick else []
+    return [sys.executable, "-m", "sb3_diffrew.cli.train", "--algo", algo, "--reward", reward,
+            "--seed", str(seed), "--episodes", str(args.episodes), "--no-progress", *every,
+            "--run-dir", str(run_dir.parent), "--run-name", run_dir.name,
+            *shlex.split(args.algo_args.get(algo, "")), *shlex.split(variant_args), *args.extra]
+
+
+def one_run(job: tuple) -> list[dict]:
+    """Train (or finish) one run, evaluate best and final, keep the compact files."""
+    algo, reward, variant, variant_args, seed, args = job
+    from sb3_diffrew.evaluation import evaluate_run
+    from sb3_diffrew.run import load_sidecar
+
+    name = run_name(algo, reward, variant, seed)
+    kept = RESULTS / args.name / name
+    if (kept / DRIVER).exists():
+        return pd.read_csv(kept / DRIVER).to_dict("records")
+    run = RESULTS / f"{args.name}_runs" / name
+    if not (run / "final.safetensors").exists():
+        cmd = train_command(algo, reward, seed, variant_args, args, run)
+        if (run / "checkpoints").exists():  # stopped: go on from its newest checkpoint
+            cmd = [sys.executable, "-m", "sb3_diffrew.cli.train", "--resume", str(run), "--no-progress"]
+        log = RESULTS / f"{args.name}_runs" / f"{name}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("a") as fh:
+            subprocess.run(cmd, cwd=ROOT, check=True, stdout=fh, stderr=subprocess.STDOUT)
+    rows = []
+    models = {"best": run / "best.safetensors", "final": run / "final.safetensors"}
+    if args.success_pick:
+        models["best_on_success"] = success_pick(run)
+    evaluated: dict[Path, dict] = {}
+    for model, path in models.items():
+        if path not in evaluated:  # the same model under two names: evaluated once
+            evaluated[path] = evaluate_run(path, trials=args.trials, episodes=args.episodes_eval, seed=1000,
+                                           show_progress=False)
+        row = evaluated[path]
+        rows.append({"run": name, "algo": algo, "reward": reward, "variant": variant, "seed": seed,
+                     "model": model, "model_episodes": int(load_sidecar(path)["episodes"]),
+                     **{k: row[k] for k in COLUMNS[7:]}})
+    kept.mkdir(parents=True, exist_ok=True)
+    for file in KEPT_FILES:
+        if (run / file).exists():
+            shutil.copyfile(run / file, kept / file)
+    pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(kept / DRIVER, index=False)
+    print(f"kept {kept.relative_to(ROOT)}", flush=True)
+    return rows
+
+
+def success_pick(run: Path) -> Path:
+    """The checkpoint ``best`` is when picked on success alone (``--best-collision-bound -1``),
+    from the run's training-time evaluations: the first with the highest success, ties broken
+    by team return, as the evaluator compares them."""
+    from sb3_diffrew.callbacks import EVAL_LOG, selection_score
+    from sb3_diffrew.run import checkpoint_path, load_sidecar
+
+    evals = pd.read_csv(run / EVAL_LOG)
+    scores = [selection_score(r.success_rate, r.collisions_per_cav, r.team_return, None)
+              for r in evals.itertuples()]
+    best = max(range(len(scores)), key=lambda i: (scores[i], -i))
+    episodes = int(evals["episodes"].iloc[best])
+    if episodes == int(load_sidecar(run / "best.safetensors")["episodes"]):
+        return run / "best.safetensors"  # the same pick
+    path = checkpoint_path(run, episodes)
+    if not path.exists():
+        raise SystemExit(f"{path}: no checkpoint at the evaluation picked on success (--checkpoint-every "
+                         "must divide --eval-every)")
+    return path
+
+
+def summary(frame: pd.DataFrame, command: str) -> str:
+    """Mean over seeds (lowest - highest seed) per algorithm, reward, variant and model."""
+    header = ("| algorithm | reward | variant | model | seeds | success (%) | LC / CAV-min "
+              "| collisions / CAV |")
+    lines = [f"`{command}`", "", header, "|---|---|---|---|---|---|---|---|"]
+    keys = ["algo", "reward", "variant", "model"]
+    for key, group in frame.groupby(keys, sort=False):
+        cells = []
+        for col, fmt in (("success_rate_mean", ".1f"), ("lc_freq_mean", ".1f"),
+                         ("collisions_per_cav_mean", ".3f")):
+            v = group[col]
+            cells.append(f"{v.mean():{fmt}} ({v.min():{fmt}}-{v.max():{fmt}})")
+        seeds = " ".join(str(s) for s in sorted(group["seed"]))
+        lines.append(f"| {key[0]} | {key[1].upper()} | {key[2]} | {key[3]} | {seeds} | "
+                     + " | ".join(cells) + " |")
+    trials, episodes = int(frame["trials"].iloc[0]), int(frame["episodes"].iloc[0])
+    lines += ["", f"Greedy, {trials} trials x {episodes} episodes per model (trial seeds "
+              f"1000-{999 + trials}); mean over seeds (lowest-highest seed)."]
+    return "\n".join(lines) + "\n"
+
+
+def variants(pairs: list[str]) -> dict[str, str]:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--variant {pair!r}: expected NAME=TRAIN_ARGS (e.g. 'team=--horizon team')")
+        out[name] = value
+    return out
+
+
+def main() -> None:
+    argv = sys.argv[1:]
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--name", required=True, help="results folder benchmarks/results/<name>/")
+    p.add_argument("--algos", nargs="+", default=["mappo"])
+    p.add_argument("--rewards", nargs="+", default=["dr", "gr", "cr"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--episodes", type=int, default=2000, help="training budget per run")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME=ARGS",
+                   help="a named setting (train.py arguments); repeatable; default one, 'default'")
+    p.add_argument("--args", dest="algo_args", action="append", default=[], metavar="ALGO=ARGS",
+                   help="train.py arguments for one algorithm")
+    p.add_argument("--trials", type=int, default=3)
+    p.add_argument("--episodes-eval", type=int, default=50)
+    p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--success-pick", action="store_true",
+                   help="also evaluate the checkpoint that best would be when picked on success alone")
+    args = p.parse_args(argv)
+    args.extra = extra
+    args.algo_args = dict(pair.split("=", 1) for pair in args.algo_args)
+    named = variants(args.variant) or {"default": ""}
+    # seed-major: every cell's first seed before any second seed
+    jobs = [(a, r, v, named[v], s, args) for s in args.seeds for a in args.algos for r in args.rewards
+            for v in named]
+    # spawn: each job's evaluation runs its own SUMO, one simulation per process
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        rows = [row for rows in pool.map(one_run, jobs) for row in rows]
+    frame = pd.DataFrame(rows, columns=list(COLUMNS))
+    frame.to_csv(RESULTS / f"{args.name}.csv", index=False)
+    command = "python benchmarks/kept_runs.py " + shlex.join(sys.argv[1:])
+    (RESULTS / f"{args.name}.md").write_text(summary(frame, command))
+    print((RESULTS / f"{args.name}.md").read_text())
+
+
+if __name__ == "__main__":
+    main()

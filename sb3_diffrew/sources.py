@@ -1,0 +1,91 @@
+"""Where every default of the ``paper`` profile comes from, one entry per setting.
+
+Keys: ``env.<HighwayConfig field>``, ``reward.<RewardConfig field>``, ``run.<RunConfig field>``
+and ``<algo>.<hyperparameter>``. Sources: ``paper`` (its text: Tables 1-2, Eq. 1-29),
+``authors`` (their released code, where the paper is silent), ``measured`` (our choice, with
+its measurement in docs/learning.md or docs/vector-layer.md), ``ours`` (a choice the paper and
+their code leave open, not measured), ``library`` (SUMO's, SB3's or EPyMARL's default),
+``beyond`` (an option the paper does not have; its default is the paper's behaviour) and
+``tooling`` (how a run is executed or shown: it does not change what is learned).
+Every entry but ``paper`` and ``tooling`` is a row of docs/profiles.md (tested).
+"""
+
+from __future__ import annotations
+
+SOURCE_KINDS = ("paper", "authors", "measured", "ours", "library", "beyond", "tooling")
+
+_ENV = {
+    "n_lanes": "paper", "road_length": "paper", "speed_limit": "paper", "flow_per_lane": "paper",
+    "inflow": "paper", "objective_probs": "paper", "depart_speed": "authors", "road_speed": "paper",
+    "penetration": "paper", "step_length": "paper", "episode_steps": "paper", "warmup_steps": "ours",
+    "n_slots": "authors", "max_neighbours": "ours", "obs_range": "paper", "d_max": "paper",
+    "acc_step": "authors", "lane_change_min_gap": "authors", "mask_unsafe_lane_changes": "authors",
+    "lane_change_entry_guard": "beyond", "lane_change_yield": "beyond", "cav_control": "tooling",
+    "sumo_task": "tooling", "sumo_safety": "ours", "cav_speed_mode": "ours", "cav_lc_mode": "ours",
+    "hdv_lc_mode": "library", "car_following": "library", "exits": "paper", "collision_action": "paper",
+    "stall_time": "ours", "jam_removal_cavs": "ours", "jam_removal_speed": "authors",
+    "warmup_min_cavs": "ours", "restart_every": "ours", "full_penetration_half_agents": "beyond",
+    "cav_length": "library", "backend": "tooling", "render_mode": "tooling", "sumo_seed": "tooling",
+}
+_REWARD = {
+    "gr_w_speed": "authors", "gr_w_intention": "authors", "gr_w_collision": "authors",
+    "gr_w_lane_change": "authors", "gr_lane_change_window": "authors", "cr_mode": "paper",
+    "cr_window": "ours", "cr_beta": "ours", "cr_offset": "beyond", "cr_initial": "ours",
+    "dr_omega": "paper", "dr_sigma": "paper", "dr_zeta": "paper", "dr_road_length": "paper",
+    "dr_arrival": "paper", "dr_arrival_mode": "ours", "dr_arrival_lane": "beyond",
+    "dr_arrival_zone": "authors", "dr_arrival_min_speed": "authors", "dr_keep_speed": "authors",
+    "dr_keep_speed_on": "authors", "dr_flow": "paper", "dr_flow_norm": "paper", "dr_norm": "paper",
+    "dr_safety": "paper", "dr_headway": "authors", "lane_change_cost": "beyond",
+    "lane_change_cost_on": "beyond", "dr_team": "paper", "extra": "tooling",
+}
+_RUN = {
+    "algo": "tooling", "reward": "tooling", "profile": "tooling", "seed": "tooling",
+    "episodes": "ours", "n_envs": "tooling", "n_seats": "measured", "device": "tooling",
+    "checkpoint_every": "tooling", "eval_every": "measured", "eval_episodes": "measured",
+    "horizon": "paper", "best_collision_bound": "measured", "seat_order": "beyond",
+    "decision_interval": "paper", "video_every": "tooling", "vec_env": "tooling",
+}
+_PPO = {
+    "learning_rate": "paper", "gamma": "paper", "episodes_per_update": "measured", "batch_size": "measured",
+    "n_epochs": "library", "gae_lambda": "library", "clip_range": "library", "ent_coef": "library",
+    "ent_coef_decay_episodes": "beyond", "lr_decay_episodes": "beyond", "vf_coef": "library",
+    "max_grad_norm": "ours", "net_arch": "library", "normalize_reward": "measured",
+}
+_MADQN = {
+    "learning_rate": "paper", "gamma": "paper", "buffer_size": "paper", "batch_size": "paper",
+    "target_update_episodes": "paper", "learning_starts_episodes": "ours", "train_freq_env_steps": "ours",
+    "gradient_steps": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
+    "exploration_initial_eps": "library", "exploration_final_eps": "library",
+    "exploration_fraction": "beyond", "max_grad_norm": "library", "net_arch": "library",
+    "normalize_reward": "beyond",
+}
+_QMIX = {
+    "learning_rate": "paper", "gamma": "paper", "batch_size": "paper", "buffer_size": "paper",
+    "learning_starts_episodes": "ours", "target_update_episodes": "paper", "epsilon_start": "library",
+    "epsilon_finish": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
+    "epsilon_anneal_episodes": "beyond", "hidden_dim": "library", "mixer_embed_dim": "library",
+    "hypernet_dim": "library", "grad_clip": "library", "optimizer": "paper", "rmsprop_alpha": "paper",
+    "rmsprop_eps": "paper", "td_lambda": "library", "double_q": "library", "seat_id": "beyond",
+    "updates_per_episode": "ours", "local_q_l1": "beyond", "zero_state": "beyond",
+    "mix_empty_seats": "beyond", "normalize_reward": "beyond",
+}
+
+SOURCES: dict[str, str] = {
+    **{f"env.{k}": v for k, v in _ENV.items()},
+    **{f"reward.{k}": v for k, v in _REWARD.items()},
+    **{f"run.{k}": v for k, v in _RUN.items()},
+    **{f"{algo}.{k}": v for algo in ("mappo", "ippo") for k, v in _PPO.items()},
+    **{f"madqn.{k}": v for k, v in _MADQN.items()},
+    **{f"qmix.{k}": v for k, v in _QMIX.items()},
+}
+
+
+def documented_name(key: str) -> str:
+    """How a key is written in docs/profiles.md: ``env.<field>``, ``reward.<field>``, a run
+    setting as its flag (``--n-seats``), a hyperparameter by its name in backticks."""
+    group, name = key.split(".", 1)
+    if group in ("env", "reward"):
+        return key
+    if group == "run":
+        return "--" + name.replace("_", "-")
+    return f"`{name}`"
