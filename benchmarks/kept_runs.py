@@ -120,6 +120,8 @@ def success_pick(run: Path) -> Path:
 
 def summary(frame: pd.DataFrame, command: str) -> str:
     """Mean over seeds (lowest - highest seed) per algorithm, reward, variant and model."""
+    if frame.empty:
+        return f"`{command}`\n\nNo run kept yet.\n"
     header = ("| algorithm | reward | variant | model | seeds | success (%) | LC / CAV-min "
               "| collisions / CAV |")
     lines = [f"`{command}`", "", header, "|---|---|---|---|---|---|---|---|"]
@@ -166,6 +168,9 @@ def main() -> None:
     p.add_argument("--trials", type=int, default=3)
     p.add_argument("--episodes-eval", type=int, default=50)
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--summary-only", action="store_true",
+                   help="train nothing: write <name>.csv and .md from the runs kept so far (the command "
+                        "in the .md is the one that trains them, without this flag)")
     p.add_argument("--success-pick", action="store_true",
                    help="also evaluate the checkpoint that best would be when picked on success alone")
     args = p.parse_args(argv)
@@ -176,11 +181,16 @@ def main() -> None:
     jobs = [(a, r, v, named[v], s, args) for s in args.seeds for a in args.algos for r in args.rewards
             for v in named]
     # spawn: each job's evaluation runs its own SUMO, one simulation per process
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        rows = [row for rows in pool.map(one_run, jobs) for row in rows]
+    if args.summary_only:
+        kept = [RESULTS / args.name / run_name(a, r, v, s) / DRIVER for a, r, v, _, s, _ in jobs]
+        rows = [row for path in kept if path.exists() for row in pd.read_csv(path).to_dict("records")]
+    else:
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=spawn) as pool:
+            rows = [row for rows in pool.map(one_run, jobs) for row in rows]
     frame = pd.DataFrame(rows, columns=list(COLUMNS))
     frame.to_csv(RESULTS / f"{args.name}.csv", index=False)
-    command = "python benchmarks/kept_runs.py " + shlex.join(sys.argv[1:])
+    command = "python benchmarks/kept_runs.py " + shlex.join(a for a in sys.argv[1:] if a != "--summary-only")
     (RESULTS / f"{args.name}.md").write_text(summary(frame, command))
     print((RESULTS / f"{args.name}.md").read_text())
 

@@ -12,6 +12,9 @@ from dataclasses import dataclass
 QMIX_UPDATE_THREADS = 2  # measured 1.3x faster QMIX updates on 2 cores (docs/training.md)
 
 
+MAX_THREADS = 256  # torch segfaulted at 100000 intra-op threads
+
+
 @dataclass(frozen=True)
 class Resources:
     num_threads: int = 1
@@ -27,15 +30,18 @@ class Resources:
     def resolve(cls, algo: str, num_threads: int = 1, update_threads: int | None = None,
                 env_in_learner: bool = True) -> Resources:
         """The settings for a run of ``algo``, defaults filled in; ValueError naming a bad one."""
-        if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
-            raise ValueError(f"--num-threads={num_threads!r} must be an integer >= 1")
+        if isinstance(num_threads, bool) or not isinstance(num_threads, int) \
+                or not 1 <= num_threads <= MAX_THREADS:
+            raise ValueError(f"--num-threads={num_threads!r} is out of range: allowed is 1..{MAX_THREADS}")
         if update_threads is None:
             update_threads = QMIX_UPDATE_THREADS if algo == "qmix" else None
         elif algo != "qmix":
             raise ValueError(f"--update-threads applies to QMIX's updates only (this run is {algo}: "
                              "its updates run on --num-threads)")
-        elif isinstance(update_threads, bool) or not isinstance(update_threads, int) or update_threads < 1:
-            raise ValueError(f"--update-threads={update_threads!r} must be an integer >= 1")
+        elif isinstance(update_threads, bool) or not isinstance(update_threads, int) \
+                or not 1 <= update_threads <= MAX_THREADS:
+            raise ValueError(f"--update-threads={update_threads!r} is out of range: "
+                             f"allowed is 1..{MAX_THREADS}")
         return cls(num_threads, update_threads, env_in_learner)
 
     def apply(self, model=None) -> None:

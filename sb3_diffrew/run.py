@@ -48,12 +48,13 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
     """A config.yaml read back gets the checks a command line gets (it may come from anyone):
     ValueError naming the file, the value and what is allowed."""
     from .algos import ALGO_NAMES, check_hyperparams, check_vec_env
-    from .rewards import check_reward
+    from .rewards import check_reward, check_reward_origin
 
     where = str(Path(run_dir) / CONFIG_FILE)
     if cfg.algo not in ALGO_NAMES:
         raise ValueError(f"{where}: algo={cfg.algo!r} is unknown: allowed are {ALGO_NAMES}")
     try:
+        check_reward_origin(cfg.reward, run_dir)  # never code that came with the folder
         check_reward(cfg.reward)  # a user's reward is imported from its recorded path
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
@@ -268,10 +269,9 @@ def load_config(run_dir: Path) -> RunConfig:
     path = Path(run_dir) / CONFIG_FILE
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: {run_dir} is not a training run folder")
-    try:
-        values = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ValueError(f"{path} is not valid YAML: {err}") from None
+    from .common.safe_files import load_yaml_file
+
+    values = load_yaml_file(path)  # a regular file, no aliases: ValueError naming it otherwise
     if not isinstance(values, dict):
         raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
     try:

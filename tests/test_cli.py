@@ -123,3 +123,19 @@ def test_non_editable_install_gives_commands_that_train_sweep_and_report(tmp_pat
     report = run("sb3-diffrew", "report", "sweeps/tiny")
     assert report.returncode == 0, report.stdout[-3000:] + report.stderr[-3000:]
     assert list((work / "sweeps" / "tiny").rglob("*.md"))
+
+
+def test_the_version_comes_from_the_package_and_python_m_sb3_diffrew_runs_the_command():
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import sb3_diffrew
+
+    root = Path(__file__).resolve().parents[1]
+    expected = re.search(r'^version = "([^"]+)"', (root / "pyproject.toml").read_text(), re.M)[1]
+    assert sb3_diffrew.__version__ == expected
+    out = subprocess.run([sys.executable, "-m", "sb3_diffrew", "--version"], capture_output=True, text=True,
+                         cwd=root, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == f"sb3-diffrew {expected}"

@@ -10,7 +10,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS = {
     "envs": 0, "sb3_diffrew.common": 0, "sb3_diffrew.video": 0, "sb3_diffrew.data": 0,
-    "sb3_diffrew.resources": 0, "sb3_diffrew.sources": 0,
+    "sb3_diffrew.resources": 0, "sb3_diffrew.sources": 0, "sb3_diffrew": 0,  # the root: its version
     "sb3_diffrew.rewards": 1, "sb3_diffrew.metrics": 1, "sb3_diffrew.profiles": 1,
     "sb3_diffrew.episodes": 2,
     "sb3_diffrew.seats": 3, "sb3_diffrew.supersuit_vec": 3, "sb3_diffrew.centering": 3,
@@ -22,7 +22,7 @@ FLOORS = {
     "sb3_diffrew.evaluation": 9, "sb3_diffrew.plot": 9, "sb3_diffrew.report": 9, "sb3_diffrew.sweep": 9,
     "sb3_diffrew.callbacks": 10, "sb3_diffrew.export": 10,
     "sb3_diffrew.training": 11,
-    "sb3_diffrew.cli": 12, "sb3_diffrew": 12,
+    "sb3_diffrew.cli": 12, "sb3_diffrew.__main__": 13,
 }
 
 

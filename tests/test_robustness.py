@@ -123,6 +123,10 @@ def test_reward_config_refuses_nan_and_wrong_types():
     ["--num-threads", "0"], ["--n-seats", "0"], ["--run-name", "../../escape"],
     ["--algo", "qmix", "--update-threads", "0"], ["--update-threads", "2"],
     ["--run-name", "/tmp/absolute"],
+    # unbounded before: SUMO's insertion backlog grew to 22 GB; torch segfaulted
+    ["--flow-per-lane", "1e9"], ["--num-threads", "100000"], ["--horizon", "sideways"],
+    ["--algo", "qmix", "--horizon", "vehicle"],
+    ["--vec-env", "supersuit", "--algo", "ippo", "--horizon", "team"],
 ])
 def test_bad_command_line_exits_2_and_writes_nothing(tmp_path, argv):
     assert exit_code(train.main, [*argv, "--run-dir", str(tmp_path / "runs")]) == 2
@@ -321,3 +325,64 @@ def test_qmix_update_threads_default_does_not_depend_on_the_machine(monkeypatch)
     assert Resources.resolve("qmix", update_threads=1).update_threads == 1
     with pytest.raises(ValueError, match="QMIX's updates only"):
         Resources.resolve("ippo", update_threads=2)
+
+
+# --- files from anyone: only regular files, no YAML aliases, bounded ---------------------------
+ALIAS_BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{n}: &{n} [{', '.join(['*' + p] * 9)}]\n" for p, n in zip("abcdefgh", "bcdefghi"))
+
+
+def test_a_named_pipe_as_config_yaml_is_refused_at_once_not_waited_on(tmp_path, capsys):
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    (run / "config.yaml").unlink()
+    os.mkfifo(run / "config.yaml")  # open() for reading would block until a writer comes
+    start = time.monotonic()
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert time.monotonic() - start < 30
+    assert "not a regular file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, says", [(ALIAS_BOMB, "alias"), ("x: " + "[" * 5000 + "]" * 5000, "nested")])
+def test_a_yaml_file_with_aliases_or_deep_nesting_is_refused_before_it_expands(tmp_path, capsys, text, says):
+    """A 591-byte alias bomb once hung --print-config (and a config.yaml, --resume)."""
+    path = tmp_path / "run.yaml"
+    path.write_text(text)
+    start = time.monotonic()
+    assert exit_code(train.main, ["--config", str(path), "--print-config"]) == 2
+    assert time.monotonic() - start < 10
+    assert says in capsys.readouterr().err
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    (run / "config.yaml").write_text(text)
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert exit_code(train.main, ["--resume", str(run), "--no-progress"]) == 2
+
+
+def test_the_report_reads_the_runs_of_a_sweep_whose_spec_is_broken(tmp_path, capsys):
+    from sb3_diffrew.report import build_report
+
+    run = run_train(tmp_path / "s" / "runs", "ippo", "dr", episodes=2)
+    argv = [str(run), "--trials", "1", "--episodes", "1", "--no-progress", "--no-reference"]
+    assert evaluate.main(argv) == 0
+    (tmp_path / "s" / "sweep.yaml").write_text("algos: [unclosed")
+    report = build_report([tmp_path / "s"], tmp_path / "out", window=1)
+    assert report.exists() and "sweep.yaml" in capsys.readouterr().err
+
+
+def test_a_reward_module_planted_in_a_run_folder_is_never_imported(tmp_path, monkeypatch, capsys):
+    """config.yaml's reward is an import path: one that resolves inside a run folder (shipped
+    with it) is refused before anything is imported, by evaluate and --resume alike."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=1)
+    marker = tmp_path / "ran"
+    code = f"open({str(marker)!r}, 'w').close()\ndef f(record, config):\n    return 0.0\n"
+    (run / "evil.py").write_text(code)
+    for init in (tmp_path / "runs" / "__init__.py", run / "__init__.py"):
+        init.write_text("")
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["reward"] = f"runs.{run.name}.evil:f"
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert exit_code(train.main, ["--resume", str(run), "--no-progress"]) == 2
+    assert "inside a run or sweep folder" in capsys.readouterr().err
+    assert not marker.exists()

@@ -64,7 +64,8 @@ def test_report_of_a_sweep_has_every_cell_beside_the_paper(tiny_sweep, tmp_path)
     claims = pd.read_csv(tmp_path / "claims.csv")
     assert len(claims) == 10 and claims["claim"].str.contains("stability").any()
     assert claims["claim"].str.contains("collisions per CAV").any()
-    assert claims["claim"].str.contains("Avg. Speed").any() and claims["claim"].str.contains("CR's return").any()
+    assert claims["claim"].str.contains("Avg. Speed").any()
+    assert claims["claim"].str.contains("CR's return").any()
     # one seed a cell: nothing can be decided, and nothing is counted as a loss
     assert (claims["untestable"] == claims[["supported", "contradicted", "undecided", "untestable"]]
             .sum(axis=1)).all()
@@ -215,3 +216,17 @@ def test_qmix_runs_never_update_on_more_threads_than_their_reserved_cpus(tmp_pat
     (tmp_path / "qmix_dr_p0.5_s0").mkdir()
     (tmp_path / "qmix_dr_p0.5_s0" / "config.yaml").write_text("{}")
     assert threads(qmix, 1) == "1"  # a resumed run too (train.py allows it with --resume)
+
+
+def test_the_results_page_is_regenerated_byte_for_byte_from_the_kept_runs(tiny_sweep, tmp_path):
+    from sb3_diffrew.report.__main__ import main as report_main
+
+    page = tmp_path / "docs" / "results.md"
+    page.parent.mkdir()
+    argv = [str(tiny_sweep), "--page", str(page), "--smooth", "1"]
+    assert report_main(argv) == 0
+    first = page.read_bytes()
+    assert "](results/fig3_success.png)" in page.read_text()  # its figures, beside the page
+    assert (tmp_path / "docs" / "results" / "fig3_success.png").exists()
+    assert report_main(argv) == 0
+    assert page.read_bytes() == first

@@ -25,6 +25,11 @@ def _check_range(name: str, value: float, low: float, high: float) -> None:
         raise ValueError(f"{name}={value!r} is out of range: allowed is [{low}, {high}]")
 
 
+# Twice a lane's capacity (~2400 veh/h at a 1.5 s headway): enough for any congestion study,
+# and a bound on SUMO's backlog of vehicles waiting to be inserted (1e9 grew without limit).
+MAX_FLOW_PER_LANE = 5000.0
+
+
 @dataclass(frozen=True)
 class HighwayConfig:
     """Every parameter of the scenario (paper Table 1 unless noted).
@@ -157,9 +162,10 @@ class HighwayConfig:
             raise ValueError(f"road_length={self.road_length!r} must be > 0")
         if self.speed_limit <= 0:
             raise ValueError(f"speed_limit={self.speed_limit!r} must be > 0")
-        if self.flow_per_lane < 0:
+        if not 0 <= self.flow_per_lane <= MAX_FLOW_PER_LANE:
             raise ValueError(
-                f"flow_per_lane={self.flow_per_lane!r} is negative: allowed is >= 0 veh/h/lane"
+                f"flow_per_lane={self.flow_per_lane!r} is out of range: allowed is 0..{MAX_FLOW_PER_LANE:g} "
+                "veh/h/lane (a lane holds about 2400 veh/h; more only grows SUMO's insertion backlog)"
             )
         _check_range("penetration", self.penetration, 0.0, 1.0)
         if not (0.001 <= self.step_length <= 1.0):  # SUMO's time resolution is 1 ms

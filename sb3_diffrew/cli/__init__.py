@@ -19,7 +19,8 @@ COMMANDS = {
 
 
 def _usage() -> str:
-    lines = ["usage: sb3-diffrew COMMAND [ARGS] (COMMAND --help for its arguments)", "", "commands:"]
+    lines = ["usage: sb3-diffrew COMMAND [ARGS] (COMMAND --help for its arguments), or --version", "",
+             "commands:"]
     lines += [f"  {name:<9} {text}" for name, (_, text) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -29,6 +30,11 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] == "--version":
+        from sb3_diffrew import __version__
+
+        print(f"sb3-diffrew {__version__}")
+        return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"sb3-diffrew: unknown command {name!r}: allowed are {', '.join(COMMANDS)}\n\n{_usage()}",

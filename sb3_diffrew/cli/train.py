@@ -31,6 +31,7 @@ from sb3_diffrew.algos import (
     default_hyperparams,
     resolved_schedule,
 )
+from sb3_diffrew.common.safe_files import load_yaml_file, load_yaml_text
 from sb3_diffrew.profiles import PROFILE_NAMES, RUN_PROFILES, profile_settings
 from sb3_diffrew.resources import Resources
 from sb3_diffrew.rewards import REWARDS, RewardConfig, check_reward
@@ -152,7 +153,7 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
             raise ValueError(f"--set {item!r}: expected KEY=VALUE")
         key, raw = item.split("=", 1)
         try:
-            value = yaml.safe_load(raw)
+            value = load_yaml_text(raw)
         except yaml.YAMLError as err:
             raise ValueError(f"--set {item!r}: the value is not valid YAML ({err})") from None
         if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string: a number here
@@ -180,12 +181,12 @@ FILE_IGNORED = ("schedule",)  # recomputed from the rest
 
 def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, Any]:
     """A --config file's settings, checked for keys and types; ValueError naming what is wrong."""
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"--config {path}: no such file")
     try:
-        values = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as err:
-        raise ValueError(f"--config {path} is not valid YAML: {err}") from None
+        values = load_yaml_file(path)
+    except ValueError as err:
+        raise ValueError(f"--config {err}") from None
     if not isinstance(values, dict):
         raise ValueError(f"--config {path} holds no settings (empty or not a mapping)")
     allowed = (*FILE_FLAGS, *FILE_SECTIONS, *FILE_IGNORED)
@@ -337,6 +338,11 @@ def resolve_run(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return cfg, run_dir
 
 
+def evaluate_command() -> str:
+    """How the user who ran this calls evaluation: the clone's script, or the installed command."""
+    return "python evaluate.py" if Path(sys.argv[0]).name == "train.py" else "sb3-diffrew evaluate"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args, parser = parse_args(argv)
@@ -375,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         lock.close()
     print(f"\nrun folder: {run_dir}\nfinal model: {final}\n"
-          f"evaluate it with:\n  python evaluate.py {run_dir}")
+          f"evaluate it with:\n  {evaluate_command()} {run_dir}")
     return 0
 
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
-import yaml
 
+from ..common.safe_files import load_yaml_file
 from ..metrics import METRIC_NAMES
 from ..run import CONFIG_FILE, EVAL_DIR, load_config, own_eval_dir
 from ..settings import setting_label
@@ -52,7 +52,14 @@ def find_run_folders(paths: list[Path]) -> tuple[list[Path], list[dict]]:
             runs.append(path)
             continue
         if (path / "sweep.yaml").exists():
-            specs.append(yaml.safe_load((path / "sweep.yaml").read_text()) or {})
+            try:
+                spec = load_yaml_file(path / "sweep.yaml") or {}
+            except ValueError as err:  # a broken spec: its runs are still read, its grid is not
+                print(f"warning: {err}; its declared cells are not known", file=sys.stderr)
+                spec = {}
+            if isinstance(spec, dict) and all(isinstance(spec.get(k), list)
+                                              for k in ("algos", "rewards", "penetrations", "seeds")):
+                specs.append(spec)
             path = path / "runs"
         runs.extend(sorted(p.parent for p in path.glob(f"*/{CONFIG_FILE}")))
     return runs, specs

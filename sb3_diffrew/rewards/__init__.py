@@ -16,7 +16,9 @@ reward.extra={w: 2}``).
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 from .config import RewardConfig
 from .potential import lateral_distance, position_reward, potential, potential_gradient
@@ -56,6 +58,36 @@ def import_reward(path: str) -> Callable:
     return fn
 
 
+def _is_run_or_sweep_folder(folder: Path) -> bool:
+    return (folder / "config.yaml").is_file() or (folder / "sweep.yaml").is_file()
+
+
+def check_reward_origin(reward, untrusted: Path) -> None:
+    """Refuse a reward import path read from a file under ``untrusted`` (a run or sweep folder)
+    whose module, or a package on its way, would be found inside ``untrusted`` or inside any
+    run or sweep folder: importing it would run code that came with the folder. Looked up on
+    ``sys.path`` without importing anything."""
+    if not is_import_path(reward):
+        return
+    untrusted = Path(untrusted).resolve()
+    parts = reward.partition(":")[0].split(".")
+    for entry in [Path(p or ".") for p in sys.path]:
+        prefix = entry
+        for part in parts:
+            prefix = prefix / part
+            for candidate in (prefix, prefix.with_suffix(".py")):
+                if not candidate.exists():
+                    continue
+                where = candidate.resolve()
+                inside = where == untrusted or untrusted in where.parents
+                folder = where if where.is_dir() else where.parent
+                if inside or any(_is_run_or_sweep_folder(f) for f in (folder, *folder.parents)):
+                    raise ValueError(
+                        f"reward {reward!r} (read from {untrusted}) would be imported from {where}, inside a "
+                        "run or sweep folder: code that comes with a folder is never run. Move the module "
+                        "into your own package (outside run and sweep folders) and point the reward there")
+
+
 def check_reward(reward) -> None:
     """A reward name or import path that :func:`make_reward_env` can build; ValueError if not."""
     if callable(reward):
@@ -86,7 +118,7 @@ def make_reward_env(env, reward: str | Callable = "dr", config: RewardConfig | N
 
 __all__ = [
     "REWARDS", "CallableReward", "CenteredReward", "DifferentiatedReward", "GeneralReward",
-    "check_reward", "import_reward", "is_import_path", "reward_label",
+    "check_reward", "check_reward_origin", "import_reward", "is_import_path", "reward_label",
     "RewardCentering", "RewardConfig", "TeamRewardWrapper", "lateral_distance",
     "make_reward_env", "position_reward", "potential", "potential_gradient",
 ]

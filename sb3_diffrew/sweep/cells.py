@@ -14,7 +14,8 @@ from typing import Any
 
 import yaml
 
-from ..rewards import reward_label
+from ..common.safe_files import load_yaml_file
+from ..rewards import check_reward_origin, reward_label
 from ..run import check_no_symlinks, load_config, own_eval_dir
 
 SPEC_FILE = "sweep.yaml"
@@ -75,9 +76,9 @@ def record_spec(folder: Path, spec: SweepSpec) -> None:
     check_no_symlinks(folder)  # sweep.yaml, logs, runs and their files are written in there
     if path.exists():
         try:
-            saved = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as err:
-            raise SweepError(f"{path} is damaged ({str(err).splitlines()[0]}): repair it, or move the "
+            saved = load_yaml_file(path) or {}
+        except ValueError as err:
+            raise SweepError(f"{str(err).splitlines()[0]}: repair it, or move the "
                              "sweep folder away and start again") from None
         if not isinstance(saved, dict) or not all(isinstance(saved.get(k, []), list)
                                                   for k in ("algos", "rewards", "penetrations", "seeds")):
@@ -89,6 +90,11 @@ def record_spec(folder: Path, spec: SweepSpec) -> None:
             lines = "; ".join(f"{k}: sweep has {old!r}, asked {new!r}" for k, (old, new) in differs.items())
             raise SweepError(f"sweep {folder} was started with other settings ({lines}); "
                              "use the same ones to resume it, or another --name")
+        for reward in saved.get("rewards", []):  # a reward the folder brought: never imported from it
+            try:
+                check_reward_origin(reward, folder)
+            except ValueError as err:
+                raise SweepError(str(err)) from None
         axes = {k: sorted(set(saved.get(k, [])) | set(getattr(spec, k)))
                 for k in ("algos", "rewards", "penetrations", "seeds")}
         saved["episodes"] = spec.episodes

@@ -1,0 +1,73 @@
+"""Reading files that may come from anyone (a run folder, a sweep folder, a ``--config``): only
+regular files, never blocking, of bounded size, and YAML without aliases.
+
+A named pipe opened for reading blocks until a writer appears, so a FIFO planted as
+``config.yaml`` would hang every command; a YAML alias expands without limit (591 bytes can
+hold gigabytes). Both are refused here with a ValueError naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+MAX_BYTES = 1 << 20  # a resolved config.yaml is ~3 KB; a sweep.yaml less
+MAX_DEPTH = 32  # config.yaml nests 2 levels (sections, lists)
+
+
+def read_regular(path: Path, max_bytes: int = MAX_BYTES) -> str:
+    """The text of ``path``, which must be a regular file (not a link, pipe or device) of at
+    most ``max_bytes``; ValueError naming what it is otherwise. Never blocks."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
+    except OSError as err:
+        if path.is_symlink():
+            raise ValueError(f"{path} is a symbolic link: refusing to read through it") from None
+        raise ValueError(f"{path} cannot be read: {err.strerror}") from None
+    with os.fdopen(fd, "rb") as fh:
+        mode = os.fstat(fh.fileno()).st_mode
+        if not stat.S_ISREG(mode):
+            raise ValueError(f"{path} is not a regular file (a pipe, device or socket): refusing to read it")
+        data = fh.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise ValueError(f"{path} is larger than {max_bytes} bytes: not a file this toolkit wrote")
+    try:
+        return data.decode()
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is not text (UTF-8)") from None
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing aliases (``*name``) and deep nesting."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            mark = self.peek_event().start_mark
+            raise yaml.YAMLError(f"an alias (*) at line {mark.line + 1}: aliases are not allowed here")
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise yaml.YAMLError(f"nested deeper than {MAX_DEPTH} levels")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+def load_yaml_text(text: str) -> Any:
+    """``yaml.safe_load`` without aliases or deep nesting (yaml.YAMLError otherwise)."""
+    return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def load_yaml_file(path: Path) -> Any:
+    """A YAML file from anyone: :func:`read_regular`, then :func:`load_yaml_text`;
+    ValueError naming the file for anything refused or malformed."""
+    text = read_regular(path)
+    try:
+        return load_yaml_text(text)
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path} is not valid YAML here: {err}") from None
