@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,12 +24,14 @@ from .run import (
     EVAL_DIR,
     RunConfig,
     check_no_symlinks,
+    eval_protocol,
     eval_setting,
     find_run_dir,
     latest_checkpoint,
     load_config,
     load_sidecar,
     named_model,
+    protocol_dir,
     validate_loaded,
 )
 from .vec_env import make_vec_env
@@ -196,8 +199,13 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
                      "profile": profile or setting_label(cfg)}, env_cfg, trials, episodes, results, mode)
     # One folder per setting: a side evaluation (another penetration, density, profile, or
     # sampled actions) never replaces the run's own, which the report and the sweep read.
-    folder = run_dir / EVAL_DIR / eval_setting(mode, profile or cfg.profile, env_cfg.penetration,
-                                               env_cfg.flow_per_lane)
+    setting = run_dir / EVAL_DIR / eval_setting(mode, profile or cfg.profile, env_cfg.penetration,
+                                                env_cfg.flow_per_lane)
+    # and one per protocol: other trials, episodes or seeds go beside the first one's tables
+    folder = protocol_dir(setting, trials, episodes, seed)
+    if folder != setting:
+        print(f"note: {setting} holds an evaluation of another protocol {eval_protocol(setting)} (trials, "
+              f"episodes, seed); this one is kept in {folder}", file=sys.stderr)
     row["tables"] = str(folder)
     write_tables(folder, [row])
     write_trials(folder, row, results, seed)

@@ -335,6 +335,34 @@ def own_eval_dir(run_dir: Path, cfg: RunConfig) -> Path:
     return Path(run_dir) / EVAL_DIR / eval_setting("greedy", cfg.profile, env.penetration, env.flow_per_lane)
 
 
+def eval_protocol(folder: Path) -> tuple[int, int, int] | None:
+    """(trials, episodes, first trial seed) of the evaluation tables in ``folder`` (its
+    ``trials.csv``), or None where there are none (or they cannot be read)."""
+    import csv
+
+    path = Path(folder) / "trials.csv"
+    if not path.is_file():
+        return None
+    try:
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        model = rows[0].get("model", "")
+        mine = [r for r in rows if r.get("model", "") == model]
+        return len(mine), int(float(mine[0]["episodes"])), min(int(float(r["trial_seed"])) for r in mine)
+    except (OSError, csv.Error, IndexError, KeyError, ValueError, UnicodeDecodeError):
+        return None
+
+
+def protocol_dir(folder: Path, trials: int, episodes: int, seed: int) -> Path:
+    """Where an evaluation of this protocol is kept: ``folder`` when it is empty or holds the
+    same protocol, else ``<folder>_t<trials>x<episodes>_s<seed>`` beside it, so an evaluation
+    with other trials, episodes or seeds never replaces a table someone reads."""
+    found = eval_protocol(folder)
+    if found is None or found == (trials, episodes, seed):
+        return Path(folder)
+    return Path(folder).with_name(f"{Path(folder).name}_t{trials}x{episodes}_s{seed}")
+
+
 def named_model(run_dir: Path, name: str) -> Path | None:
     """``best`` or ``final`` model file of a run."""
     path = Path(run_dir) / f"{name}{MODEL_SUFFIX}"

@@ -386,3 +386,22 @@ def test_a_reward_module_planted_in_a_run_folder_is_never_imported(tmp_path, mon
     assert exit_code(train.main, ["--resume", str(run), "--no-progress"]) == 2
     assert "inside a run or sweep folder" in capsys.readouterr().err
     assert not marker.exists()
+
+
+def test_a_re_evaluation_with_another_protocol_never_replaces_the_table_the_report_reads(tmp_path, capsys):
+    """evaluate.py at the run's own setting with other seeds (or trials, episodes) writes its
+    tables beside the first protocol's, and the report reads the first and says so."""
+    from sb3_diffrew.report import build_report
+    from sb3_diffrew.run import load_config, own_eval_dir
+
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=2)
+    base = ["--trials", "1", "--episodes", "1", "--no-progress", "--no-reference"]
+    assert evaluate.main([str(run), *base]) == 0
+    own = own_eval_dir(run, load_config(run))
+    first = (own / "metrics.csv").read_bytes()
+    assert evaluate.main([str(run), *base, "--seed", "2000"]) == 0
+    assert (own / "metrics.csv").read_bytes() == first
+    assert (own.parent / f"{own.name}_t1x1_s2000" / "metrics.csv").exists()
+    assert "another protocol" in capsys.readouterr().err
+    build_report([tmp_path / "runs"], tmp_path / "out", window=1)
+    assert "other protocols beside it" in capsys.readouterr().err

@@ -11,7 +11,7 @@ import pandas as pd
 
 from ..common.safe_files import load_yaml_file
 from ..metrics import METRIC_NAMES
-from ..run import CONFIG_FILE, EVAL_DIR, load_config, own_eval_dir
+from ..run import CONFIG_FILE, EVAL_DIR, eval_protocol, load_config, own_eval_dir
 from ..settings import setting_label
 
 CELL_KEYS = ["algo", "penetration", "reward"]
@@ -120,7 +120,12 @@ def _read_run(run: Path, cfg, key, curves: dict, trial_frames: list, protocol: s
         curves[key] = progress[CURVE_COLUMNS].assign(base_return=progress["team_return"] - centering)
     # the evaluation of the cell's own setting (greedy, its profile, penetration, density);
     # a folder from before the settings had one eval/ for whatever ran last
-    trials_csv = own_eval_dir(run, cfg) / "trials.csv"
+    own = own_eval_dir(run, cfg)
+    others = sorted(p.name for p in own.parent.glob(f"{own.name}_t*x*_s*"))
+    if others:  # evaluations of other protocols at the same setting: never pooled with the first
+        print(f"warning: {run}: reading {own.name} ({eval_protocol(own)} trials, episodes, seed); other "
+              f"protocols beside it, not read: {', '.join(others)}", file=sys.stderr)
+    trials_csv = own / "trials.csv"
     if not trials_csv.exists():
         trials_csv = run / EVAL_DIR / "trials.csv"
     if not trials_csv.exists():

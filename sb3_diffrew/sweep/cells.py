@@ -16,7 +16,7 @@ import yaml
 
 from ..common.safe_files import load_yaml_file
 from ..rewards import check_reward_origin, reward_label
-from ..run import check_no_symlinks, load_config, own_eval_dir
+from ..run import check_no_symlinks, load_config, own_eval_dir, protocol_dir
 
 SPEC_FILE = "sweep.yaml"
 DONE_FILE = "cell_done.json"
@@ -213,7 +213,9 @@ def progress_metrics(run: Path) -> dict[str, float]:
 
 def finish_cell(spec: SweepSpec, run: Path) -> dict[str, float]:
     """Write ``cell_done.json`` (atomically) from the run's evaluation; its metrics."""
-    with open(own_eval_dir(run, load_config(run)) / "metrics.csv") as fh:
+    # the tables of the sweep's protocol (evaluate.py's seed 1000), wherever another protocol's are
+    folder = protocol_dir(own_eval_dir(run, load_config(run)), spec.eval_trials, spec.eval_episodes, 1000)
+    with open(folder / "metrics.csv") as fh:
         row = next(csv.DictReader(fh))  # the first: the best model at the cell's own setting
     metrics = {"episodes": trained_episodes(run),
                **{k: float(row[f"{k}_mean"] or "nan") for k in ("success_rate", "avg_speed", "min_gap",
