@@ -138,7 +138,30 @@ def summary(frame: pd.DataFrame, command: str) -> str:
     trials, episodes = int(frame["trials"].iloc[0]), int(frame["episodes"].iloc[0])
     lines += ["", f"Greedy, {trials} trials x {episodes} episodes per model (trial seeds "
               f"1000-{999 + trials}); mean over seeds (lowest-highest seed)."]
+    named = list(dict.fromkeys(frame["variant"]))
+    if len(named) == 2:
+        lines += ["", *differences(frame, *named)]
     return "\n".join(lines) + "\n"
+
+
+def differences(frame: pd.DataFrame, first: str, second: str) -> list[str]:
+    """``first`` - ``second`` per algorithm, reward and model: the difference of seed means with
+    its 95 % Welch interval (the report's), where both have 2 seeds or more."""
+    from sb3_diffrew.report.stats import difference_interval
+
+    lines = [f"{first} - {second}, mean over seeds [95 % Welch interval; none below 2 seeds a side]:", "",
+             "| algorithm | reward | model | seeds | success (points) | LC / CAV-min | collisions / CAV |",
+             "|---|---|---|---|---|---|---|"]
+    for (algo, reward, model), group in frame.groupby(["algo", "reward", "model"], sort=False):
+        a, b = group[group["variant"] == first], group[group["variant"] == second]
+        cells = []
+        for col, digits in (("success_rate_mean", 1), ("lc_freq_mean", 1), ("collisions_per_cav_mean", 3)):
+            diff, lo, hi = difference_interval(a[col].to_numpy(float), b[col].to_numpy(float))
+            cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
+                         else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
+        lines.append(f"| {algo} | {reward.upper()} | {model} | {len(a)} vs {len(b)} | "
+                     + " | ".join(cells) + " |")
+    return lines
 
 
 def variants(pairs: list[str]) -> dict[str, str]:
