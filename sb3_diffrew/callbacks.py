@@ -68,6 +68,23 @@ def episode_summaries(infos: list[dict]) -> list[dict[str, Any]]:
     return [info["episode_metrics"] for info in infos if "episode_metrics" in info]
 
 
+class TrainingDiverged(RuntimeError):
+    """The model's weights are no longer finite numbers: training cannot go on meaningfully."""
+
+
+def check_finite(model, episodes: int) -> None:
+    """Raise :class:`TrainingDiverged` when any weight of ``model``'s policy is NaN or inf (a
+    reward of 1e300 once ended a run with NaN weights and exit code 0)."""
+    import torch as th
+
+    with th.no_grad():
+        if all(bool(th.isfinite(p).all()) for p in model.policy.parameters()):
+            return
+    raise TrainingDiverged(f"training diverged by episode {episodes}: the policy's weights are no longer "
+                           "finite (NaN or inf). Rewards too large for float32 returns are the usual cause: "
+                           "scale them (--set normalize_reward=true, or your reward's own scale)")
+
+
 class EpisodeLogger(BaseCallback):
     """Logs every finished episode and shows a progress bar over the episode budget."""
 
@@ -95,10 +112,14 @@ class EpisodeLogger(BaseCallback):
         self._rate = float("nan")
 
     def _on_step(self) -> bool:
+        ended = False
         for summary in episode_summaries(self.locals["infos"]):
             self._log(summary, self.episodes + 1)
             self.episodes += 1  # after its row: an interrupt never counts an episode without one
             self.bar.update(1)
+            ended = True
+        if ended:
+            check_finite(self.model, self.episodes)
         # the budget is episodes: stop there, even inside a rollout of several episodes
         return self.episodes < self.total_episodes
 

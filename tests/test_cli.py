@@ -139,3 +139,17 @@ def test_the_version_comes_from_the_package_and_python_m_sb3_diffrew_runs_the_co
     out = subprocess.run([sys.executable, "-m", "sb3_diffrew", "--version"], capture_output=True, text=True,
                          cwd=root, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == f"sb3-diffrew {expected}"
+
+
+def test_an_edited_config_file_reads_1e_4_as_the_number_it_is(tmp_path, capsys):
+    """The README's print-edit-config workflow: YAML 1.1 reads 1e-4 as a string, a user means
+    the learning rate."""
+    import yaml
+
+    from sb3_diffrew.cli import train
+
+    path = tmp_path / "run.yaml"
+    path.write_text("algo: ippo\nhyperparams:\n  learning_rate: 1e-4\n  ent_coef: 5e-3\n")
+    assert train.main(["--config", str(path), "--print-config"]) == 0
+    hp = yaml.safe_load(capsys.readouterr().out)["hyperparams"]
+    assert hp["learning_rate"] == 1e-4 and hp["ent_coef"] == 5e-3

@@ -405,3 +405,22 @@ def test_a_re_evaluation_with_another_protocol_never_replaces_the_table_the_repo
     assert "another protocol" in capsys.readouterr().err
     build_report([tmp_path / "runs"], tmp_path / "out", window=1)
     assert "other protocols beside it" in capsys.readouterr().err
+
+
+def test_evaluate_refuses_trial_seeds_past_sumos_range_before_the_first_trial(tmp_path, capsys):
+    """--seed 2147483647 --trials 2 once failed after trial 1, naming a seed never given."""
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    argv = [str(run), "--seed", "2147483647", "--trials", "2", "--no-progress", "--no-reference"]
+    assert exit_code(evaluate.main, argv) == 2
+    assert "trial seeds run from --seed" in capsys.readouterr().err
+    assert not (run / "eval").exists()
+
+
+def test_a_reward_that_overflows_stops_training_with_a_clear_error_not_nan_weights(tmp_path, capsys):
+    """A reward of 1e300 once ended training with NaN weights and exit code 0."""
+    argv = ["--algo", "ippo", "--reward", "examples.my_reward:speed_and_arrival", "--set",
+            "reward.extra={arrival: 1e300}", "--episodes", "6", "--run-dir", str(tmp_path),
+            "--run-name", "huge", "--eval-every", "0", "--penetration", "1.0", "--no-progress",
+            *TINY, *FAST["ippo"]]
+    assert train.main(argv) == 2
+    assert "training diverged" in capsys.readouterr().err

@@ -23,7 +23,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from envs.highway.config import HighwayConfig
+from envs.highway.config import MAX_SEED, HighwayConfig
 from envs.highway.profiles import PROFILE_NAMES, profile_env
 from envs.highway.sumo_backend import check_display
 from sb3_diffrew.evaluation import (
@@ -36,6 +36,7 @@ from sb3_diffrew.evaluation import (
     table_frame,
     write_tables,
 )
+from sb3_diffrew.resources import MAX_THREADS
 from sb3_diffrew.run import find_run_dir, load_config
 
 
@@ -113,10 +114,14 @@ def parse_args(argv: list[str] | None):
         if given:
             p.error(f"{', '.join(given)} apply to trained runs; with --policy alone they would be "
                     "ignored: give a run folder too")
-    if args.num_threads < 1:
-        p.error(f"--num-threads={args.num_threads} must be >= 1")
+    if not 1 <= args.num_threads <= MAX_THREADS:
+        p.error(f"--num-threads={args.num_threads} is out of range: allowed is 1..{MAX_THREADS}")
     if args.trials < 1 or args.episodes < 1:
         p.error("--trials and --episodes must be >= 1")
+    # trial k runs SUMO with seed + k: every one of them must be a seed SUMO takes
+    if not 0 <= args.seed or args.seed + args.trials - 1 > MAX_SEED:
+        p.error(f"--seed={args.seed} with --trials={args.trials} is out of range: trial seeds run from "
+                f"--seed to --seed + trials - 1, allowed is 0..{MAX_SEED}")
     try:
         if args.gif is not None:
             check_gif_path(args.gif)

@@ -364,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     record_command(run_dir, "sb3_diffrew.cli.train", argv)
     if args.resume is not None:
         save_config(run_dir, cfg)  # a longer --episodes is part of the run from now on
+    from sb3_diffrew.callbacks import TrainingDiverged
     from sb3_diffrew.persistence import UnsafeOrUnreadableModel
     from sb3_diffrew.training import train
 
@@ -375,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
                       save_replay=args.save_replay, resources=resources)
     except KeyboardInterrupt:
         return 130
-    except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError) as err:
+    except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError, TrainingDiverged) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     finally:

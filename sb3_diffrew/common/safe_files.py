@@ -9,6 +9,7 @@ hold gigabytes). Both are refused here with a ValueError naming the file.
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,13 @@ class _NoAliasLoader(yaml.SafeLoader):
             return super().compose_node(parent, index)
         finally:
             self._depth -= 1
+
+
+# YAML 1.1 (PyYAML 6) reads 1e-4 and 1.5e3 (no dot, or no exponent sign) as strings; YAML 1.2 and every
+# user read it as a number: the learning rate of an edited --print-config file.
+_NoAliasLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+.0123456789"))
 
 
 def load_yaml_text(text: str) -> Any:
