@@ -78,7 +78,7 @@ def record_spec(folder: Path, spec: SweepSpec) -> None:
         try:
             saved = load_yaml_file(path) or {}
         except ValueError as err:
-            raise SweepError(f"{str(err).splitlines()[0]}: repair it, or move the "
+            raise SweepError(f"{path} is damaged ({str(err).splitlines()[0]}): repair it, or move the "
                              "sweep folder away and start again") from None
         if not isinstance(saved, dict) or not all(isinstance(saved.get(k, []), list)
                                                   for k in ("algos", "rewards", "penetrations", "seeds")):
