@@ -34,6 +34,7 @@ from .run import (
     protocol_dir,
     validate_loaded,
 )
+from .settings import setting_id, setting_label
 from .vec_env import make_vec_env
 from .video import write_frames
 
@@ -191,7 +192,6 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)
     mode = "greedy" if deterministic else "stochastic"
-    from .settings import setting_label
 
     # the run's own scenario is named by its setting (profile + what it changes), another by its profile
     row = table_row({"run": run_dir.name, "checkpoint": str(path), "model": path.stem, "algo": cfg.algo,
@@ -256,6 +256,12 @@ def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, epi
                      episodes, results, "reference")
 
 
+def setting_notes(rows: list[dict[str, Any]]) -> list[str]:
+    """One line per setting a table names by its short name: what that setting changes."""
+    labels = dict.fromkeys(str(r.get("profile", "paper")) for r in rows)
+    return [f"{setting_id(label)}: {label}" for label in labels if " + " in label]
+
+
 def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """Tables 3-5 layout: one row per run, metrics as mean +- std across trials."""
     import pandas as pd  # here, not at import: training's greedy evaluation would hold ~65 MB more
@@ -264,7 +270,7 @@ def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     for r in rows:
         line = {"Algo": r["algo"], "Model": r.get("model") or "-",
                 "Pene. Rate": f"{100 * r['penetration']:.0f}%",
-                "Rew. Fn.": r["reward"].upper(), "Profile": r.get("profile", "paper"),
+                "Rew. Fn.": r["reward"].upper(), "Profile": setting_id(str(r.get("profile", "paper"))),
                 "Actions": r.get("mode", "greedy")}
         for name in METRIC_NAMES:
             digits = 4 if name == "lc_per_step" else 2  # per step: 0.0080, not 0.01
@@ -314,4 +320,6 @@ def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
         models = [r for r in rows if not str(r["run"]).startswith("reference:")]
         rows = [*models, *kept, *(r for r in rows if str(r["run"]).startswith("reference:"))]
     pd.DataFrame(rows).to_csv(path, index=False)
-    (folder / "metrics.md").write_text(table_frame(rows).to_markdown(index=False) + "\n")
+    notes = "".join(f"\n- {line}" for line in setting_notes(rows))
+    (folder / "metrics.md").write_text(table_frame(rows).to_markdown(index=False) + "\n" + notes
+                                       + ("\n" if notes else ""))

@@ -79,6 +79,15 @@ def setting_label(cfg: RunConfig) -> str:
     return f"{cfg.profile} + " + ", ".join(f"{k}={_text(v)}" for k, v in changed.items())
 
 
+def setting_id(label: str) -> str:
+    """A setting's short name, for folders and table cells: its profile, and a digest of what
+    it changes (``paper+1a2b3c4d``)."""
+    import hashlib
+
+    profile, _, changes = label.partition(" + ")
+    return profile if not changes else f"{profile}+{hashlib.sha1(changes.encode()).hexdigest()[:8]}"
+
+
 def _text(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:g}"

@@ -385,3 +385,22 @@ def test_an_interrupt_while_a_row_is_written_never_counts_that_episode(tmp_path)
     with pytest.raises(KeyboardInterrupt):
         log._on_step()
     assert log.episodes == 0  # what the interrupt's checkpoint will record
+
+
+def test_an_evaluation_table_names_the_runs_setting_short_and_says_what_it_changes(tmp_path):
+    """A run with options beyond its profile is never shown as plain `paper`: the table's
+    profile column holds the setting's short name, and the note below it what it changes."""
+    from test_training import run_train
+
+    from sb3_diffrew.cli import evaluate
+    from sb3_diffrew.run import load_config, own_eval_dir
+    from sb3_diffrew.settings import setting_id, setting_label
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2, extra=["--decision-interval", "5"])
+    argv = [str(run), "--trials", "1", "--episodes", "1", "--no-progress", "--no-reference"]
+    assert evaluate.main(argv) == 0
+    cfg = load_config(run)
+    label = setting_label(cfg)
+    assert label.startswith("paper + ") and "decision_interval=5" in label
+    text = (own_eval_dir(run, cfg) / "metrics.md").read_text()
+    assert f"| {setting_id(label)} " in text and f"- {setting_id(label)}: {label}" in text

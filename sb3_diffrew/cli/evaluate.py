@@ -33,6 +33,7 @@ from sb3_diffrew.evaluation import (
     evaluate_run,
     resolve_checkpoint,
     resolve_models,
+    setting_notes,
     table_frame,
     write_tables,
 )
@@ -148,7 +149,10 @@ def print_table(rows: list[dict], title: str) -> None:
         table.add_column(col)
     for _, line in frame.iterrows():
         table.add_row(*map(str, line.values))
-    Console(width=220).print(table)
+    console = Console(width=220)
+    console.print(table)
+    for line in setting_notes(rows):
+        console.print(line, soft_wrap=True)
 
 
 def main(argv: list[str] | None = None) -> int:

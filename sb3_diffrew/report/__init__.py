@@ -43,11 +43,10 @@ def build_report(paths: list[Path], out: Path, window: int = 50,
 
 
 def folder_of(setting: str) -> str:
-    """A setting's report folder: its profile, and a digest of what it changes from it."""
-    import hashlib
+    """A setting's report folder: its short name (``sb3_diffrew.settings.setting_id``)."""
+    from ..settings import setting_id
 
-    profile, _, changes = setting.partition(" + ")
-    return profile if not changes else f"{profile}+{hashlib.sha1(changes.encode()).hexdigest()[:8]}"
+    return setting_id(setting)
 
 
 def _build(data: Collected, paths: list[Path], out: Path, window: int,
