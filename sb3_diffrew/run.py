@@ -133,7 +133,8 @@ class RunConfig:
     reward: str = "dr"
     profile: str = "paper"
     seed: int = 0
-    episodes: int = 1000
+    episodes: int = 2000
+    """The training budget in episodes (the budget of docs/learning.md's 3-seed comparisons)."""
     n_envs: int = 4
     n_seats: int = 8
     device: str = "cpu"

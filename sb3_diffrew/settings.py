@@ -37,7 +37,6 @@ def profile_defaults(cfg: RunConfig) -> dict[str, Any]:
     values |= {f"reward.{k}": v for k, v in RewardConfig.from_dict(reward_p).to_dict().items()}
     values |= {k: v for k, v in {**default_hyperparams(cfg.algo), **hp_p}.items()}
     values |= {k: getattr(run, k) for k in RUN_FIELDS}
-    values["episodes"] = 2000  # train.py's default budget
     values["n_seats"] = RUN_PROFILES[cfg.profile].get("n_seats") or default_n_seats(env)
     values["horizon"] = "vehicle" if cfg.vec_env == "supersuit" else "team"
     return values

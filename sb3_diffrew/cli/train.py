@@ -55,7 +55,7 @@ from sb3_diffrew.run import (
 from sb3_diffrew.seats import HORIZONS, SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
 from sb3_diffrew.vec_stack import VEC_ENVS
 
-DEFAULT_EPISODES = 2000  # the budget of docs/learning.md's 3-seed comparisons
+DEFAULT_EPISODES = RunConfig().episodes  # one default budget, RunConfig's
 
 
 def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argparse.ArgumentParser]:
