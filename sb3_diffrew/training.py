@@ -168,6 +168,9 @@ def _resume_model(cfg: RunConfig, hp: dict[str, Any], run_dir: Path, venv, devic
         raise FileNotFoundError(f"no checkpoint in {run_dir / 'checkpoints'} to resume from")
     for ckpt in candidates:
         try:
+            if not ckpt.with_suffix(".json").is_file():  # its episode count and reward state
+                raise ValueError(f"{ckpt.with_suffix('.json').name} is missing: the checkpoint's episode "
+                                 "count and reward state are unknown")
             model = load_model_file(cfg.algo, ckpt, venv, hp, cfg.decisions_per_episode, cfg.n_seats,
                                     cfg.seed, device)
             side = load_sidecar(ckpt)

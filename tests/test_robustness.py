@@ -424,3 +424,13 @@ def test_a_reward_that_overflows_stops_training_with_a_clear_error_not_nan_weigh
             *TINY, *FAST["ippo"]]
     assert train.main(argv) == 2
     assert "training diverged" in capsys.readouterr().err
+
+
+def test_a_checkpoint_without_its_json_is_skipped_not_resumed_from_episode_minus_one(tmp_path, capsys):
+    run = run_train(tmp_path, "madqn", "dr", episodes=3)
+    newest = sorted((run / "checkpoints").glob("ep_*.safetensors"))[-1]
+    newest.with_suffix(".json").unlink()
+    with pytest.warns(RuntimeWarning, match="is missing"):
+        assert train.main(["--resume", str(run), "--episodes", "4", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "resuming from" in out and newest.name not in out.split("resuming from")[1].splitlines()[0]
