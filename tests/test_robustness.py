@@ -127,6 +127,9 @@ def test_reward_config_refuses_nan_and_wrong_types():
     ["--flow-per-lane", "1e9"], ["--num-threads", "100000"], ["--horizon", "sideways"],
     ["--algo", "qmix", "--horizon", "vehicle"],
     ["--vec-env", "supersuit", "--algo", "ippo", "--horizon", "team"],
+    # late failures before: a 458 GiB replay buffer, and options SuperSuit's rows do not have
+    ["--algo", "madqn", "--set", "buffer_size=1000000000"],
+    ["--vec-env", "supersuit", "--algo", "ippo", "--decision-interval", "5"],
 ])
 def test_bad_command_line_exits_2_and_writes_nothing(tmp_path, argv):
     assert exit_code(train.main, [*argv, "--run-dir", str(tmp_path / "runs")]) == 2

@@ -119,6 +119,38 @@ CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 
+def replay_bytes(algo: str, hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int,
+                 decisions: int) -> int:
+    """The replay buffer's size in bytes, as it will be allocated (0: no replay buffer). MADQN:
+    SB3's buffer of transitions (observation with its mask, next one, action, reward, done,
+    timeout); QMIX: whole episodes of every seat (``qmix/buffer.py``)."""
+    n_act = 9
+    if algo == "madqn":
+        return int(hp["buffer_size"]) * (2 * 4 * (obs_dim + n_act) + 8 + 3 * 4)
+    if algo == "qmix":
+        steps = decisions + 1
+        per_episode = steps * (n_seats * (4 * obs_dim + n_act + 1) + 4 * state_dim) \
+            + decisions * (8 * n_seats + 3 * 4)
+        return int(hp["buffer_size"]) * per_episode
+    return 0
+
+
+def check_memory(algo: str, hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int,
+                 decisions: int) -> None:
+    """ValueError, before anything starts, for a replay buffer this machine cannot hold (a
+    MADQN ``buffer_size`` of 1e9 asked for 220 GiB and failed late)."""
+    import os
+
+    need = replay_bytes(algo, hp, obs_dim, state_dim, n_seats, decisions)
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # not a POSIX system: nothing to compare with
+        return
+    if need > 0.8 * have:
+        raise ValueError(f"buffer_size={hp['buffer_size']!r} needs a {need / 2**30:.1f} GiB replay buffer; "
+                         f"this machine has {have / 2**30:.1f} GiB of memory: give a smaller buffer_size")
+
+
 def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
     """Unknown names, wrong types (by the default's type) and values out of range raise a
     ValueError naming the parameter and what is allowed."""

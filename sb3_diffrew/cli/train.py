@@ -23,10 +23,12 @@ from typing import Any
 import yaml
 
 from envs.highway.config import HighwayConfig
+from envs.highway.observation import obs_dim
 from envs.highway.sumo_backend import check_display
 from sb3_diffrew.algos import (
     ALGO_NAMES,
     check_hyperparams,
+    check_memory,
     check_vec_env,
     default_hyperparams,
     resolved_schedule,
@@ -52,7 +54,14 @@ from sb3_diffrew.run import (
     save_config,
     validate_loaded,
 )
-from sb3_diffrew.seats import HORIZONS, SEAT_ORDERS, check_decision_interval, check_n_seats, default_n_seats
+from sb3_diffrew.seats import (
+    HORIZONS,
+    SEAT_ORDERS,
+    check_decision_interval,
+    check_n_seats,
+    default_n_seats,
+    seat_state_dim,
+)
 from sb3_diffrew.vec_stack import VEC_ENVS
 
 DEFAULT_EPISODES = RunConfig().episodes  # one default budget, RunConfig's
@@ -263,6 +272,12 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
         n_seats = args.n_seats if args.n_seats is not None else \
             RUN_PROFILES[args.profile].get("n_seats") or default_n_seats(env_config)
     check_n_seats(n_seats, env_config)
+    decisions = env_config.episode_steps // args.decision_interval
+    check_memory(args.algo, hyperparams, obs_dim(env_config.max_neighbours),
+                 seat_state_dim(env_config, n_seats), n_seats, decisions)
+    if args.vec_env == "supersuit" and (args.decision_interval != 1 or args.seat_order != "stable"):
+        raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not to "
+                         "--vec-env supersuit's rows: leave them at their defaults, or use --vec-env seats")
     horizon = args.horizon or ("vehicle" if args.vec_env == "supersuit" else "team")
     check_horizon(horizon, args.algo, args.vec_env)
     bound = args.best_collision_bound
