@@ -153,3 +153,19 @@ def test_an_edited_config_file_reads_1e_4_as_the_number_it_is(tmp_path, capsys):
     assert train.main(["--config", str(path), "--print-config"]) == 0
     hp = yaml.safe_load(capsys.readouterr().out)["hyperparams"]
     assert hp["learning_rate"] == 1e-4 and hp["ent_coef"] == 5e-3
+
+
+def test_an_installed_command_imports_a_reward_from_the_users_working_folder(tmp_path):
+    """`sb3-diffrew train --reward mine:fn` in the folder holding mine.py, with no PYTHONPATH."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "mine.py").write_text("def fn(record, config):\n    return 1.0\n")
+    command = shutil.which("sb3-diffrew") or str(Path(sys.executable).parent / "sb3-diffrew")
+    out = subprocess.run([command, "train", "--algo", "ippo", "--reward", "mine:fn", "--print-config"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                         env={k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"})
+    assert out.returncode == 0, out.stderr
+    assert "reward: mine:fn" in out.stdout

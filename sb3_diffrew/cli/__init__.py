@@ -7,6 +7,7 @@ a top-level script (``python train.py``); all take the same arguments (``--help`
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 
 COMMANDS = {
@@ -42,6 +43,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     module = importlib.import_module(COMMANDS[name][0])
     sys.argv = [f"sb3-diffrew {name}", *rest]  # argparse's prog and usage lines
+    # `--reward my_module:fn` from the folder the user works in, as `python train.py` finds it
+    # (an installed command's sys.path starts at its script's folder); a path read from a run
+    # or sweep folder is still refused there (rewards.check_reward_origin)
+    if "" not in sys.path and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
     code = module.main(rest)
     return int(code or 0)
 
