@@ -12,6 +12,11 @@
 - ``mappo`` (its central critic reads the global state through our own policy class) and
   ``qmix`` (a mixer, not an SB3 policy) have no stock equivalent and are refused.
 
+The ``.zip`` holds the run's own hyperparameters (gamma per decision, the rollout and update
+intervals of its schedule); beside it go the run's ``config.yaml`` (``<name>.config.yaml``:
+the env settings the policy expects) and a model card (``<name>.md``, Hugging Face style: the
+training command, setting, seed, evaluation table and limits).
+
 The ``.zip`` is SB3's format, written by SB3; this toolkit never loads a ``.zip``: a file of
 that format from elsewhere would run its pickled code on loading.
 """
@@ -26,7 +31,7 @@ import gymnasium as gym
 import torch as th
 from gymnasium import spaces
 
-from .algos import RMSPROP, default_hyperparams
+from .algos import RMSPROP, default_hyperparams, per_decision, resolved_schedule
 from .evaluation import CheckpointError, open_model
 from .run import check_no_symlinks, load_config, named_model, validate_loaded
 
@@ -46,20 +51,29 @@ def stock_model(run: Path, model_name: str = "best"):
     path = named_model(run, model_name)
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
-    hp = {**default_hyperparams(cfg.algo), **cfg.hyperparams}
+    # what the algorithm ran with: gamma per decision (decision_interval), the run's schedule
+    hp = per_decision({**default_hyperparams(cfg.algo), **cfg.hyperparams}, cfg.decision_interval)
+    schedule = resolved_schedule(cfg.algo, hp, cfg.decisions_per_episode, cfg.n_envs, cfg.decision_interval)
     venv, ours = open_model(cfg, path)
     venv.close()
     kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
     if cfg.algo == "ippo":
         stock = MaskablePPO("MlpPolicy", _Spaces(ours.observation_space, ours.action_space),
-                            gamma=hp["gamma"], policy_kwargs=kwargs, device="cpu")
+                            gamma=hp["gamma"], learning_rate=hp["learning_rate"],
+                            n_steps=schedule["rollout_steps_per_copy"], batch_size=hp["batch_size"],
+                            n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
+                            ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
+                            policy_kwargs=kwargs, device="cpu")
         stock.policy.load_state_dict(ours.policy.state_dict())
     else:
         n_actions = int(ours.action_space.n)
         obs_dim = ours.observation_space.shape[0] - n_actions  # without the mask MADQN carries
         obs_space = spaces.Box(-float("inf"), float("inf"), (obs_dim,), dtype=ours.observation_space.dtype)
         stock = DQN("MlpPolicy", _Spaces(obs_space, ours.action_space), gamma=hp["gamma"],
-                    policy_kwargs=kwargs, device="cpu")
+                    learning_rate=hp["learning_rate"], buffer_size=hp["buffer_size"],
+                    batch_size=hp["batch_size"], train_freq=schedule["train_freq_vector_steps"],
+                    gradient_steps=hp["gradient_steps"], exploration_final_eps=hp["exploration_final_eps"],
+                    max_grad_norm=hp["max_grad_norm"], policy_kwargs=kwargs, device="cpu")
         for name in ("q_net", "q_net_target"):
             source = getattr(ours.policy, name).q_net  # the MLP on the observation part
             getattr(stock.policy, name).q_net.load_state_dict(source.state_dict())
@@ -92,8 +106,64 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
     stock.save(args.out)
-    print(f"wrote {args.out} ({type(stock).__name__}); load it with {type(stock).__name__}.load")
+    config, card = write_card(args.run, args.model, args.out, type(stock).__name__)
+    print(f"wrote {args.out} ({type(stock).__name__}; load it with {type(stock).__name__}.load), "
+          f"{config} (the run's configuration) and {card} (its model card)")
     return 0
+
+
+def write_card(run: Path, model_name: str, out: Path, stock_class: str) -> tuple[Path, Path]:
+    """Beside the ``.zip``: the run's ``config.yaml`` (``<name>.config.yaml``) and a model card
+    (``<name>.md``, Hugging Face style): what it is, how it was trained, the env settings it
+    expects, its evaluation, its limits."""
+    from .run import CONFIG_FILE, load_sidecar, own_eval_dir
+    from .settings import setting_label
+
+    cfg = load_config(run)
+    config = out.with_name(f"{out.stem}.config.yaml")
+    config.write_text((run / CONFIG_FILE).read_text())
+    log = run / "command.txt"
+    command = log.read_text().strip().splitlines()[0] if log.exists() else "-"
+    episodes = load_sidecar(run / f"{model_name}.safetensors").get("episodes", "?")
+    gamma = per_decision({**default_hyperparams(cfg.algo), **cfg.hyperparams}, cfg.decision_interval)["gamma"]
+    table = own_eval_dir(run, cfg) / "metrics.md"
+    evaluation = table.read_text() if table.exists() else \
+        f"Not evaluated yet: `sb3-diffrew evaluate {run}`.\n"
+    masks = ("Give `action_masks` (9 booleans per CAV: the env's `infos[agent]['action_mask']`) to "
+             "`predict`: the policy was trained on masked actions." if stock_class == "MaskablePPO" else
+             "Stock DQN has no masks: where a lane change is illegal (off the road, or a vehicle within "
+             "the gap), mask it yourself (take the arg-max over legal actions of `q_net`).")
+    card = out.with_name(f"{out.stem}.md")
+    card.write_text(f"""---
+library_name: stable-baselines3
+tags: [reinforcement-learning, multi-agent, sumo, cooperative-driving, {cfg.algo}, {cfg.reward}]
+---
+
+# {cfg.algo.upper()} + {cfg.reward.upper()} on the sb3-diffrew highway ({stock_class})
+
+One policy shared by every CAV (connected automated vehicle) of the sb3-diffrew highway
+(4 lanes, 250 m, three exits, SUMO), trained with the {cfg.reward.upper()} team reward at
+{100 * cfg.scenario.penetration:g} % CAV penetration; model `{model_name}` (episode {episodes}).
+
+- Setting: `{setting_label(cfg)}`; seed {cfg.seed}; {cfg.episodes} episodes; a decision every
+  {cfg.decision_interval * cfg.scenario.step_length:g} s (gamma per decision {gamma:.6g}).
+- Trained with: `{command}`
+- The env settings it expects are `{config.name}` (its `env` section: speed mode, decision
+  interval, guards); build the env with them, e.g. `highway_v0.parallel_env(**cfg["env"])`.
+- Observation: 50 floats per CAV (10 own features, 8 neighbours x 5), documented in
+  `envs/highway/observation.py`; action: `Discrete(9)`, 3 x lateral (right, hold, left) + longitudinal.
+- {masks}
+
+## Evaluation (greedy, the run's own setting)
+
+{evaluation}
+## Limits
+
+Trained on one road, one density and the penetration above; see the toolkit's docs/learning.md
+for how such policies drive elsewhere. Exported by `python -m sb3_diffrew.export`; the `.zip` is
+SB3's own format (pickled code runs on loading: load only files you trust).
+""")
+    return config, card
 
 
 if __name__ == "__main__":

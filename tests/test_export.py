@@ -63,3 +63,18 @@ def test_runs_without_a_stock_equivalent_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as err:
         export.main([str(run), "--out", str(tmp_path / "x.zip")])
     assert err.value.code == 2 and "have a stock SB3 equivalent" in capsys.readouterr().err
+
+
+def test_an_export_carries_the_runs_settings_a_config_and_a_model_card(tmp_path):
+    """The .zip's hyperparameters are the run's (gamma per decision with --decision-interval),
+    and beside it are the run's config.yaml and a model card naming its setting and command."""
+    from sb3_contrib import MaskablePPO
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2, extra=["--decision-interval", "5"])
+    assert export.main([str(run), "--model", "final", "--out", str(tmp_path / "m.zip")]) == 0
+    stock = MaskablePPO.load(tmp_path / "m.zip", device="cpu")
+    assert stock.gamma == pytest.approx(0.98**5)
+    assert (tmp_path / "m.config.yaml").read_text() == (run / "config.yaml").read_text()
+    card = (tmp_path / "m.md").read_text()
+    assert "library_name: stable-baselines3" in card and "decision_interval=5" in card
+    assert "sb3_diffrew.cli.train" in card and "action_masks" in card
