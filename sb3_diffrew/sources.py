@@ -25,7 +25,9 @@ _ENV = {
     "hdv_lc_mode": "library", "car_following": "library", "exits": "paper", "collision_action": "paper",
     "stall_time": "ours", "jam_removal_cavs": "ours", "jam_removal_speed": "authors",
     "warmup_min_cavs": "ours", "restart_every": "ours", "full_penetration_half_agents": "beyond",
-    "cav_length": "library", "backend": "tooling", "render_mode": "tooling", "sumo_seed": "tooling",
+    "cav_length": "library", "obs_noise_position": "beyond", "obs_noise_speed": "beyond",
+    "hdv_sigma": "library", "hdv_tau": "library", "hdv_lc_assertive": "library", "backend": "tooling",
+    "render_mode": "tooling", "sumo_seed": "tooling",
 }
 _REWARD = {
     "gr_w_speed": "authors", "gr_w_intention": "authors", "gr_w_collision": "authors",

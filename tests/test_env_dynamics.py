@@ -186,3 +186,53 @@ def test_long_run_accounts_for_every_vehicle_and_slot(make_env):
         assert s["inserted"] == len(in_sim) + s["arrived"] + s["collided"] + s["stalled"]
     exits = sum(env.stats[f"cav_{e}"] for e in ("success", "wrong_lane", "collision", "stalled"))
     assert exits > 30
+
+
+def test_sensor_noise_perturbs_positions_and_speeds_only_and_never_the_masks():
+    """obs_noise_* changes what the policy reads of positions and speeds (own, gaps, neighbours'
+    offsets and speed differences), never lanes, types, goals or the action masks; at 0 the
+    observation is exactly the noiseless one."""
+    import numpy as np
+
+    from envs import highway_v0
+    from envs.highway.observation import N_NBR_COLS, N_OWN
+
+    def rollout(**noise):
+        env = highway_v0.parallel_env(penetration=1.0, **noise)
+        obs, infos = env.reset(seed=3)
+        out = []
+        try:
+            for _ in range(30):
+                masks = {a: infos[a]["action_mask"] for a in env.agents}
+                out.append(({a: obs[a] for a in env.agents}, masks))
+                obs, _, _, _, infos = env.step({a: 4 for a in env.agents})
+        finally:
+            env.close()
+        return out
+
+    exact, zero, noisy = rollout(), rollout(obs_noise_position=0.0, obs_noise_speed=0.0), \
+        rollout(obs_noise_position=2.0, obs_noise_speed=1.0)
+    differs = 0
+    for (o_e, m_e), (o_z, _), (o_n, m_n) in zip(exact, zero, noisy):
+        assert o_e.keys() == o_n.keys()
+        for a in o_e:
+            assert np.array_equal(o_e[a], o_z[a])
+            assert np.array_equal(m_e[a], m_n[a])  # the mask is SUMO's gap check, not a sensor
+            e, n = o_e[a], o_n[a]
+            assert np.array_equal(e[[1, 3, 4, 5, 6]], n[[1, 3, 4, 5, 6]])  # lane, type, goal
+            en, nn = e[N_OWN:].reshape(-1, N_NBR_COLS), n[N_OWN:].reshape(-1, N_NBR_COLS)
+            assert np.array_equal(en[:, [1, 3, 4]], nn[:, [1, 3, 4]])
+            differs += int(not np.array_equal(e, n))
+    assert differs > 0
+
+
+def test_human_drivers_take_the_imperfection_headway_and_assertiveness_given():
+    from envs.highway.config import HighwayConfig
+    from envs.highway.scenario import _routes_text
+
+    text = _routes_text(HighwayConfig(hdv_sigma=0.9, hdv_tau=1.5, hdv_lc_assertive=2.0))
+    hdv = next(line for line in text.splitlines() if 'vType id="hdv"' in line)
+    cav = next(line for line in text.splitlines() if 'vType id="cav"' in line)
+    assert 'sigma="0.9"' in hdv and 'tau="1.5"' in hdv and 'lcAssertive="2"' in hdv
+    assert "sigma=" not in cav
+    assert 'sigma=' not in _routes_text(HighwayConfig())  # SUMO's defaults unless asked

@@ -135,6 +135,20 @@ class HighwayConfig:
     restart_every: int = 0
     """0: off. Otherwise restart SUMO (new seed, empty road, then the warm-up) every this many
     episodes, as the authors' code did every 2000."""
+    obs_noise_position: float = 0.0
+    """Beyond the paper (0: exact): the standard deviation (m) of Gaussian sensor noise on what
+    a CAV observes of positions: its own, its gaps to the leaders and its neighbours' offsets.
+    Its action mask stays exact (SUMO's own gap check, not a sensor)."""
+    obs_noise_speed: float = 0.0
+    """Beyond the paper (0: exact): the standard deviation (m/s) of Gaussian sensor noise on
+    what a CAV observes of speeds: its own and its neighbours' differences."""
+    hdv_sigma: float | None = None
+    """Human drivers' imperfection (Krauss ``sigma``, 0..1); None: SUMO's default (0.5)."""
+    hdv_tau: float | None = None
+    """Human drivers' desired time headway (s, ``tau``); None: SUMO's default (1)."""
+    hdv_lc_assertive: float | None = None
+    """Human drivers' lane-change aggressiveness (LC2013 ``lcAssertive``, > 0: accepting
+    smaller gaps above 1); None: SUMO's default (1)."""
     full_penetration_half_agents: bool = False
     """A reproduction of what looks like a bug in the authors' code, off in every profile: at
     penetration 1.0 every second CAV is driven by SUMO instead of the policy."""
@@ -182,6 +196,14 @@ class HighwayConfig:
         for name in ("obs_range", "d_max", "acc_step", "stall_time", "cav_length"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be > 0")
+        for name, high in (("obs_noise_position", 100.0), ("obs_noise_speed", 25.0)):
+            _check_range(name, getattr(self, name), 0.0, high)
+        if self.hdv_sigma is not None:
+            _check_range("hdv_sigma", self.hdv_sigma, 0.0, 1.0)
+        for name in ("hdv_tau", "hdv_lc_assertive"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 < value <= 100.0:
+                raise ValueError(f"{name}={value!r} is out of range: allowed is (0, 100] or None")
         if len(self.objective_probs) != 3 or min(self.objective_probs) < 0 or \
                 abs(sum(self.objective_probs) - 1.0) > 1e-6:
             raise ValueError(f"objective_probs={self.objective_probs!r} must be 3 shares >= 0 "

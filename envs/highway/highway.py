@@ -342,6 +342,10 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         obs, masks, fronts = ob.observe(egos, [self._goal[k] for k in live], road["x"],
                                         road["lane"], road["v"], road["cav"], road["goal"],
                                         self._obs_params)
+        cfg = self.config
+        if cfg.obs_noise_position > 0 or cfg.obs_noise_speed > 0:  # the policy's sensors only
+            obs = ob.add_sensor_noise(obs, self._obs_params, self._noise_rng, cfg.obs_noise_position,
+                                      cfg.obs_noise_speed)
         if live:
             self._last_rows = dict(zip(live, obs))
             self._last_masks = dict(zip(live, masks))

@@ -118,3 +118,26 @@ def observe(
         fronts.append(gap_s)
     obs = np.array(rows, dtype=np.float32).reshape(len(egos), N_OWN + width)
     return obs, np.array(masks, dtype=bool).reshape(len(egos), 9), fronts
+
+
+def add_sensor_noise(obs: np.ndarray, p: ObsParams, rng: np.random.Generator, sigma_position: float,
+                     sigma_speed: float) -> np.ndarray:
+    """``obs`` as a sensor with Gaussian noise would give it: positions (own, gaps to leaders
+    where the lane exists, neighbours' offsets) with ``sigma_position`` m, speeds (own,
+    neighbours' differences) with ``sigma_speed`` m/s, each clipped to its feature's range.
+    Lanes, types and goals are exact; empty neighbour rows stay zero."""
+    if not len(obs) or (sigma_position <= 0 and sigma_speed <= 0):
+        return obs
+    out = obs.copy()
+    m = len(out)
+    out[:, 0] = np.clip(out[:, 0] + rng.normal(0.0, sigma_position, m) / p.road_length, 0.0, 1.0)
+    out[:, 2] = np.clip(out[:, 2] + rng.normal(0.0, sigma_speed, m) / p.speed_limit, 0.0, None)
+    lane = np.rint(out[:, 1] * (p.n_lanes - 1))
+    exists = np.stack([lane < p.n_lanes - 1, np.ones(m, bool), lane > 0], axis=1)  # left, same, right
+    gaps = out[:, 7:10] + rng.normal(0.0, sigma_position, (m, 3)) / p.obs_range
+    out[:, 7:10] = np.where(exists, np.clip(gaps, 0.0, 1.0), out[:, 7:10])
+    nbr = out[:, N_OWN:].reshape(m, p.n_max, N_NBR_COLS)
+    filled = np.any(nbr != 0.0, axis=2)
+    nbr[:, :, 0] += np.where(filled, rng.normal(0.0, sigma_position, (m, p.n_max)) / p.obs_range, 0.0)
+    nbr[:, :, 2] += np.where(filled, rng.normal(0.0, sigma_speed, (m, p.n_max)) / p.speed_limit, 0.0)
+    return out

@@ -101,6 +101,10 @@ def _routes_text(cfg: HighwayConfig) -> str:
             a = f"{cfg.acc_step:g}"
             attrs = " ".join(part for part in model.split() if not part.startswith(("accel=", "decel=")))
             attrs += f' accel="{a}" decel="{a}" emergencyDecel="{a}" apparentDecel="{a}"'
+        if vtype == "hdv":  # human drivers' imperfection and aggressiveness, where set
+            attrs += "".join(f' {key}="{value:g}"' for key, value in
+                             (("sigma", cfg.hdv_sigma), ("tau", cfg.hdv_tau),
+                              ("lcAssertive", cfg.hdv_lc_assertive)) if value is not None)
         lines.append(f'  <vType id="{vtype}" length="{cfg.cav_length}" {attrs} color="{color}" '
                      'laneChangeModel="LC2013"/>')
     for objective in OBJECTIVES:

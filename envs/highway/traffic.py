@@ -38,6 +38,7 @@ class SumoTraffic:
         self.close()
         cfg = self.config
         self._seed = seed
+        self._noise_rng = np.random.default_rng([seed, 7])  # sensor noise: its own stream per simulation
         self._sumo = sumo_backend.start(cfg, self, build_network(cfg), build_routes(cfg), seed)
         k = cfg.n_slots
         self._slot_vid: list[str | None] = [None] * k
