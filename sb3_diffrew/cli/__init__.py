@@ -16,6 +16,7 @@ COMMANDS = {
     "sweep": ("sb3_diffrew.cli.sweep", "run a grid of train + evaluate cells on Ray Tune"),
     "report": ("sb3_diffrew.report.__main__", "the paper's tables and figures from a sweep"),
     "export": ("sb3_diffrew.export", "a run's model as a stock SB3 .zip"),
+    "stress": ("sb3_diffrew.stress", "learned drivers under conditions they were not trained on"),
 }
 
 

@@ -1,0 +1,293 @@
+"""The stress matrix: learned drivers, greedy, under conditions they were not trained on.
+
+    python -m sb3_diffrew.stress RUN [RUN ...] [--out stress/] [--trials 3] [--episodes 50] [--jobs 2]
+        [--axis penetration=0.25,0.5,0.75,1.0] [--axis flow_per_lane=250,500,1000,1500] ...
+
+Each axis is varied on its own from each run's own scenario (the others stay the run's), and
+every model drives the same episodes as ``keep`` and SUMO's driver (``sumo``) there. The
+default axes: penetration 25-100 %; flow from free flow to congestion (250-1500 vehicles per
+hour per lane); sensor noise on what the CAVs observe of positions and speeds (sigma 0, 0.5,
+1, 2 m and m/s at once: ``noise``); human drivers' imperfection (Krauss ``sigma``), headway
+(``tau``) and lane-change aggressiveness (``lcAssertive``). Runs of one setting, algorithm and
+reward are one driver, their seeds its replicates: each cell is the mean over seeds of the
+seeds' ``best`` models with a 95 % Student-t interval (none with one seed).
+
+Writes ``stress.csv`` (one row per condition and model or reference), ``stress.md`` (a table
+per axis) and ``stress_success.png`` / ``stress_collisions.png`` (heat maps, the interval's
+half-width in each cell) into ``--out``. Every evaluated row is kept in ``--out/rows/`` as it
+finishes, so a stopped command goes on where it was; nothing is written into the run folders
+(a stress evaluation is never the run's own table).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_AXES: dict[str, list[float]] = {
+    "penetration": [0.25, 0.5, 0.75, 1.0],
+    "flow_per_lane": [250.0, 500.0, 1000.0, 1500.0],
+    "noise": [0.0, 0.5, 1.0, 2.0],
+    "hdv_sigma": [0.0, 0.5, 0.9],
+    "hdv_tau": [0.5, 1.0, 2.0],
+    "hdv_lc_assertive": [0.5, 1.0, 2.0],
+}
+REFERENCES = ("keep", "sumo")
+METRICS = ("success_rate", "collisions_per_cav", "lc_freq", "avg_speed")
+
+
+def env_overrides(axis: str, value: float) -> dict[str, float]:
+    """The scenario fields an axis value sets (``noise``: both sensor sigmas at once)."""
+    if axis == "noise":
+        return {"obs_noise_position": value, "obs_noise_speed": value}
+    return {axis: value}
+
+
+def driver_of(run: Path) -> str:
+    """The driver a run is a seed of: its algorithm, reward and setting."""
+    from .run import load_config
+    from .settings import setting_id, setting_label
+
+    cfg = load_config(run)
+    return f"{cfg.algo}+{cfg.reward} ({setting_id(setting_label(cfg))})"
+
+
+def row_key(run: Path) -> str:
+    """A run's name in ``rows/``: its folder name and a digest of its path (two sweeps' runs
+    may share a name)."""
+    import hashlib
+
+    return f"{run.name}-{hashlib.sha1(str(Path(run).resolve()).encode()).hexdigest()[:8]}"
+
+
+def evaluate_one(job: tuple) -> dict[str, Any]:
+    """One (condition, model or reference) on the protocol; the row is kept in ``rows/``."""
+    target, axis, value, trials, episodes, seed, rows_dir = job
+    name = f"{target[0]}@{row_key(Path(target[1]))}" if isinstance(target, tuple) else row_key(Path(target))
+    path = Path(rows_dir) / f"{axis}={value:g}__{name}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    import torch
+
+    from .evaluation import evaluate_reference, open_model, run_trials, table_row
+    from .run import load_config, validate_loaded
+
+    torch.set_num_threads(1)
+    overrides = env_overrides(axis, value)
+    if isinstance(target, tuple):  # (reference policy, the run whose scenario it drives)
+        policy, run = target
+        cfg = load_config(Path(run))
+        row = evaluate_reference(policy, cfg.scenario.replace(**overrides, render_mode=None), trials,
+                                 episodes, seed, show_progress=False)
+        row.update(driver=policy, run=name, seed=cfg.seed)
+    else:
+        run = Path(target)
+        cfg = load_config(run)
+        validate_loaded(cfg, run)
+        model_path = run / "best.safetensors"
+        env_cfg = cfg.scenario.replace(**overrides, render_mode=None)
+        venv, model = open_model(cfg, model_path, env_cfg)
+        results = run_trials(model, venv, trials, episodes, seed, show_progress=False)  # closes venv
+        row = table_row({"run": run.name, "model": "best", "algo": cfg.algo, "reward": cfg.reward},
+                        env_cfg, trials, episodes, results, "greedy")
+        row.update(driver=driver_of(run), seed=cfg.seed)
+    row.update(axis=axis, value=value)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({k: v for k, v in row.items() if k != "checkpoint"}, default=float))
+    tmp.replace(path)
+    return json.loads(path.read_text())
+
+
+def jobs_for(runs: list[Path], axes: dict[str, list[float]], trials: int, episodes: int, seed: int,
+             rows_dir: Path) -> list[tuple]:
+    """Every (model, condition), and the references on each run's scenario (its seed's traffic
+    is the same for every model of that scenario, so one reference per distinct scenario)."""
+    from .run import load_config
+
+    jobs, seen = [], set()
+    for axis, values in axes.items():
+        for value in values:
+            for run in runs:
+                jobs.append((str(run), axis, value, trials, episodes, seed, str(rows_dir)))
+                scenario = json.dumps(load_config(run).scenario.to_dict(), sort_keys=True, default=str)
+                for policy in REFERENCES:
+                    if (policy, axis, value, scenario) not in seen:
+                        seen.add((policy, axis, value, scenario))
+                        jobs.append(((policy, str(run)), axis, value, trials, episodes, seed, str(rows_dir)))
+    return jobs
+
+
+def summarise(rows: list[dict[str, Any]]):
+    """Per (axis, value, driver): the mean over seeds of each metric with its t interval."""
+    import pandas as pd
+
+    from .report.stats import mean_interval
+
+    frame = pd.DataFrame(rows)
+    out = []
+    for (axis, value, driver), group in frame.groupby(["axis", "value", "driver"], sort=False):
+        line = {"axis": axis, "value": float(value), "driver": driver, "seeds": int(group["seed"].nunique())}
+        for metric in METRICS:
+            mean, lo, hi = mean_interval(group[f"{metric}_mean"].to_numpy(dtype=float))
+            line.update({metric: mean, f"{metric}_lo": lo, f"{metric}_hi": hi})
+        out.append(line)
+    return pd.DataFrame(out)
+
+
+def _cell(mean: float, lo: float, hi: float, digits: int) -> str:
+    if mean != mean:
+        return "n/a"
+    return f"{mean:.{digits}f}" if lo != lo else f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def markdown(summary, command: str, trials: int, episodes: int, seed: int) -> str:
+    lines = [f"`{command}`", "",
+             f"Greedy `best` models, {trials} trials x {episodes} episodes per condition (trial seeds "
+             f"{seed}-{seed + trials - 1}), beside `keep` and SUMO's driver on the same episodes; mean "
+             "over seeds [95 % t interval; none with one seed]. Each axis varied alone from each run's "
+             "scenario.", ""]
+    for axis, group in summary.groupby("axis", sort=False):
+        lines += [f"## {axis}", "", "| value | driver | seeds | success (%) | collisions / CAV "
+                  "| LC / CAV-min | Avg. Speed (m/s) |", "|---|---|---|---|---|---|---|"]
+        for r in group.itertuples():
+            lines.append(f"| {r.value:g} | {r.driver} | {r.seeds} | "
+                         f"{_cell(r.success_rate, r.success_rate_lo, r.success_rate_hi, 1)} | "
+                         f"{_cell(r.collisions_per_cav, r.collisions_per_cav_lo, r.collisions_per_cav_hi, 3)}"
+                         " | "
+                         f"{_cell(r.lc_freq, r.lc_freq_lo, r.lc_freq_hi, 1)} | "
+                         f"{_cell(r.avg_speed, r.avg_speed_lo, r.avg_speed_hi, 2)} |")
+        sumo = group[group["driver"] == "sumo"]
+        failing = sumo[sumo["success_rate"] < 99.0]
+        if axis == "flow_per_lane" and len(sumo):
+            tail = f"; below that from {failing['value'].min():g}." if len(failing) else " (every flow here)."
+            lines += ["", "SUMO's driver succeeds for at least 99 % of CAVs up to "
+                      f"{sumo[sumo['success_rate'] >= 99.0]['value'].max():g} veh/h/lane" + tail]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def heat_maps(summary, out: Path) -> list[Path]:
+    """One figure per metric (success, collisions): a panel per axis, drivers x values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for metric, label, cmap, digits in (("success_rate", "success (%)", "viridis", 0),
+                                        ("collisions_per_cav", "collisions per CAV", "magma_r", 3)):
+        axes_names = list(dict.fromkeys(summary["axis"]))
+        fig, panels = plt.subplots(1, len(axes_names), figsize=(4.2 * len(axes_names), 3.2), squeeze=False)
+        for ax, name in zip(panels[0], axes_names):
+            group = summary[summary["axis"] == name]
+            drivers = list(dict.fromkeys(group["driver"]))
+            values = sorted(set(group["value"]))
+            grid = np.full((len(drivers), len(values)), np.nan)
+            half = np.full_like(grid, np.nan)
+            for r in group.itertuples():
+                i, j = drivers.index(r.driver), values.index(r.value)
+                grid[i, j] = getattr(r, metric)
+                half[i, j] = (getattr(r, f"{metric}_hi") - getattr(r, f"{metric}_lo")) / 2
+            top = float(np.nanmax(grid)) if np.isfinite(grid).any() else 0.0
+            vmax = 100.0 if metric == "success_rate" else max(0.05, top)
+            ax.imshow(grid, cmap=cmap, vmin=0.0, vmax=vmax, aspect="auto")
+            for i in range(len(drivers)):
+                for j in range(len(values)):
+                    if np.isfinite(grid[i, j]):
+                        spread = f"\n±{half[i, j]:.{digits}f}" if np.isfinite(half[i, j]) else ""
+                        text = f"{grid[i, j]:.{digits}f}{spread}"
+                        ax.text(j, i, text, ha="center", va="center", fontsize=7, color="white")
+            ax.set_xticks(range(len(values)), [f"{v:g}" for v in values])
+            ax.set_yticks(range(len(drivers)), drivers, fontsize=7)
+            ax.set_title(name, fontsize=9)
+        fig.suptitle(f"{label} under conditions not trained on (mean over seeds, ± half the 95 % interval)",
+                     fontsize=9)
+        fig.tight_layout()
+        path = out / f"stress_{metric.split('_')[0]}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def parse_axes(items: list[str]) -> dict[str, list[float]]:
+    if not items:
+        return dict(DEFAULT_AXES)
+    axes = {}
+    for item in items:
+        name, sep, values = item.partition("=")
+        if not sep or name not in DEFAULT_AXES:
+            raise ValueError(f"--axis {item!r}: give NAME=V1,V2,... with NAME one of {sorted(DEFAULT_AXES)}")
+        try:
+            axes[name] = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise ValueError(f"--axis {item!r}: the values must be numbers") from None
+        if not axes[name]:
+            raise ValueError(f"--axis {item!r}: give at least one value")
+    return axes
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sb3_diffrew.stress", description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=Path, help="run folders (their best models)")
+    p.add_argument("--axis", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help=f"an axis and its values (repeatable; default all of {sorted(DEFAULT_AXES)})")
+    p.add_argument("--trials", type=int, default=3)
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
+    p.add_argument("--jobs", type=int, default=1, help="conditions evaluated at a time (speed only)")
+    p.add_argument("--out", type=Path, default=Path("stress"))
+    args = p.parse_args(argv)
+    from .run import MAX_SEED, check_no_symlinks, find_run_dir
+
+    try:
+        axes = parse_axes(args.axis)
+        if args.trials < 1 or args.episodes < 1 or args.jobs < 1:
+            raise ValueError("--trials, --episodes and --jobs must be >= 1")
+        if not 0 <= args.seed or args.seed + args.trials > MAX_SEED:
+            raise ValueError(f"--seed {args.seed} with --trials {args.trials} is out of range")
+        runs = [find_run_dir(r) for r in args.runs]
+        for run in runs:
+            if not (run / "best.safetensors").exists():
+                raise ValueError(f"{run} has no best model to stress")
+        from .run import load_config
+
+        for run in runs:  # every condition is a valid scenario, checked before anything runs
+            for axis, values in axes.items():
+                for value in values:
+                    load_config(run).scenario.replace(**env_overrides(axis, value))
+        check_no_symlinks(args.out)
+    except (ValueError, FileNotFoundError) as err:
+        p.error(str(err))
+    rows_dir = args.out / "rows"
+    rows_dir.mkdir(parents=True, exist_ok=True)
+    jobs = jobs_for(runs, axes, args.trials, args.episodes, args.seed, rows_dir)
+    from tqdm import tqdm
+
+    rows = []
+    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool, \
+            tqdm(total=len(jobs), unit="condition", desc="stress") as bar:
+        for row in pool.map(evaluate_one, jobs):
+            rows.append(row)
+            bar.update(1)
+    import pandas as pd
+
+    pd.DataFrame(rows).to_csv(args.out / "stress.csv", index=False)
+    summary = summarise(rows)
+    command = "python -m sb3_diffrew.stress " + " ".join(sys.argv[1:] if argv is None else argv)
+    (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed))
+    figures = heat_maps(summary, args.out)
+    print(f"stress matrix: {args.out / 'stress.md'}, {args.out / 'stress.csv'}, "
+          + ", ".join(str(f) for f in figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,48 @@
+"""The stress matrix: models and references on the same episodes of each condition, kept row
+by row, nothing written into the run folders."""
+
+from __future__ import annotations
+
+import pandas as pd
+from test_training import run_train
+
+from sb3_diffrew.stress import main as stress_main
+
+
+def test_the_stress_matrix_drives_every_model_beside_keep_and_sumo_and_resumes(tmp_path):
+    runs = [run_train(tmp_path / f"s{s}", "ippo", "dr", episodes=2, extra=["--seed", str(s)]) for s in (0, 1)]
+    before = {run: sorted(p.name for p in run.iterdir()) for run in runs}
+    out = tmp_path / "stress"
+    argv = [*map(str, runs), "--axis", "noise=0,2", "--axis", "flow_per_lane=250", "--trials", "1",
+            "--episodes", "1", "--out", str(out)]
+    assert stress_main(argv) == 0
+    rows = pd.read_csv(out / "stress.csv")
+    # 3 conditions x (2 seeds' models + keep + sumo: one reference per scenario, the seeds share it)
+    assert len(rows) == 3 * 4
+    drivers = set(rows["driver"])
+    assert {"keep", "sumo"} < drivers and len(drivers) == 3  # the two seeds are one driver
+    assert set(zip(rows["axis"], rows["value"])) == {("noise", 0.0), ("noise", 2.0), ("flow_per_lane", 250.0)}
+    text = (out / "stress.md").read_text()
+    assert "## noise" in text and "## flow_per_lane" in text and "SUMO's driver succeeds" in text
+    assert (out / "stress_success.png").stat().st_size > 0 and (out / "stress_collisions.png").exists()
+    assert {run: sorted(p.name for p in run.iterdir()) for run in runs} == before  # nothing written there
+    kept = sorted((out / "rows").glob("*.json"))
+    assert len(kept) == 12
+    stamps = {p: p.stat().st_mtime_ns for p in kept[1:]}
+    kept[0].unlink()  # as if the command had stopped before this row
+    assert stress_main(argv) == 0
+    assert kept[0].exists() and all(p.stat().st_mtime_ns == t for p, t in stamps.items())  # the rest reused
+    pd.testing.assert_frame_equal(pd.read_csv(out / "stress.csv"), rows)
+
+
+def test_an_unknown_axis_or_a_run_without_best_exits_2(tmp_path, capsys):
+    import pytest
+
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=1)
+    with pytest.raises(SystemExit) as stop:
+        stress_main([str(run), "--axis", "gravity=1,2"])
+    assert stop.value.code == 2 and "gravity" in capsys.readouterr().err
+    (run / "best.safetensors").unlink()
+    with pytest.raises(SystemExit) as stop:
+        stress_main([str(run), "--out", str(tmp_path / "s")])
+    assert stop.value.code == 2 and "no best model" in capsys.readouterr().err
