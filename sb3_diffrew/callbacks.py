@@ -149,6 +149,10 @@ class EpisodeLogger(BaseCallback):
         w.add_scalar("charts/uncontrolled_share", s.get("uncontrolled_share", 0.0), ep)
         w.add_scalar("charts/sumo_restarts", s["sumo_restarts"], ep)
         w.add_scalar("charts/env_steps_per_s", env_steps_per_s, ep)
+        # SB3's and rl-zoo's names for the same, so their dashboards and scripts find them
+        # (their ep_rew_mean is a mean over the last 100 episodes; this is the episode's own)
+        w.add_scalar("rollout/ep_rew_mean", s["team_return"], ep)
+        w.add_scalar("time/fps", env_steps_per_s, ep)
         for name in (*METRIC_NAMES, "collisions"):
             value = s["metrics"][name]
             if not math.isnan(value):

@@ -173,7 +173,9 @@ def test_one_tensorboard_writer_with_episodes_on_every_x_axis(tmp_path):
     acc.Reload()
     tags = acc.Tags()["scalars"]
     assert any(t.startswith("losses/") for t in tags) and "charts/team_return" in tags
-    assert not any(t.startswith("time/") for t in tags)
+    # SB3's own time/ keys (seat-steps) are left out; time/fps and rollout/ep_rew_mean are ours
+    # under SB3's names (env steps per second, the episode's team return)
+    assert [t for t in tags if t.startswith("time/")] == ["time/fps"] and "rollout/ep_rew_mean" in tags
     episodes = len(pd.read_csv(run / "progress.csv"))
     for tag in tags:
         assert all(0 <= e.step <= episodes for e in acc.Scalars(tag)), tag
