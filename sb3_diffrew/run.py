@@ -15,6 +15,7 @@ import math
 import os
 import re
 import shlex
+import stat
 import sys
 import time
 from dataclasses import dataclass, field
@@ -100,10 +101,12 @@ class UnsafeFolder(ValueError):
 
 
 def check_no_symlinks(folder: Path) -> None:
-    """Refuse a run or sweep folder that is, or holds anywhere inside it, a symbolic link: the
-    toolkit writes into these folders, and a link planted in an untrusted one would turn a
-    write into an overwrite elsewhere (``eval/`` -> another folder, ``.lock`` -> a file to
-    truncate). Every file the toolkit itself writes there is a regular file or folder."""
+    """Refuse a run or sweep folder that is, or holds anywhere inside it, a symbolic link, a
+    hard-linked file, or anything that is neither a regular file nor a folder (a named pipe,
+    socket or device): the toolkit writes into these folders, and a link planted in an
+    untrusted one would turn a write into an overwrite elsewhere (``eval/`` -> another folder,
+    ``.lock`` -> a file to truncate); a named pipe would block the read that opens it. Every
+    file the toolkit itself writes there is a regular file with one link, or a folder."""
     folder = Path(folder)
     if folder.is_symlink():
         raise UnsafeFolder(f"{folder} is a symbolic link (to {os.readlink(folder)}): refusing to write "
@@ -117,6 +120,15 @@ def check_no_symlinks(folder: Path) -> None:
                 raise UnsafeFolder(f"{path} is a symbolic link (to {os.readlink(path)}): refusing to write "
                                    f"into {folder}, which must hold only regular files and folders; "
                                    "remove the link if the folder is yours")
+            if name in dirs:
+                continue
+            info = path.lstat()
+            if not stat.S_ISREG(info.st_mode):
+                raise UnsafeFolder(f"{path} is not a regular file (a pipe, socket or device): refusing to "
+                                   f"use {folder}, which must hold only regular files and folders")
+            if info.st_nlink > 1:
+                raise UnsafeFolder(f"{path} is a hard link ({info.st_nlink} names for one file): a write "
+                                   f"would change the other names too; refusing to use {folder}")
 
 
 def check_run_name(name: str) -> None:

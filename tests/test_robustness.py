@@ -437,3 +437,29 @@ def test_a_checkpoint_without_its_json_is_skipped_not_resumed_from_episode_minus
         assert train.main(["--resume", str(run), "--episodes", "4", "--no-progress"]) == 0
     out = capsys.readouterr().out
     assert "resuming from" in out and newest.name not in out.split("resuming from")[1].splitlines()[0]
+
+
+@pytest.mark.parametrize("plant", ["fifo", "hardlink"])
+def test_a_pipe_or_a_hard_link_in_a_run_folder_is_refused_by_evaluate_and_skipped_by_the_report(
+        tmp_path, capsys, plant):
+    """Only regular files (one name each) and folders: a named pipe as progress.csv would block
+    the report's read; a hard-linked file would carry a write to its other name."""
+    from sb3_diffrew.report import build_report
+
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=2)
+    if plant == "fifo":
+        (run / "progress.csv").unlink()
+        os.mkfifo(run / "progress.csv")
+    else:
+        os.link(run / "command.txt", tmp_path / "elsewhere.txt")
+    start = time.monotonic()
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert "hard link" in capsys.readouterr().err if plant == "hardlink" else True
+    other = run_train(tmp_path / "more", "ippo", "gr", episodes=2)
+    assert evaluate.main([str(other), "--trials", "1", "--episodes", "1", "--no-progress",
+                          "--no-reference"]) == 0
+    (tmp_path / "runs" / other.name).parent.mkdir(exist_ok=True)
+    os.rename(other, tmp_path / "runs" / other.name)
+    build_report([tmp_path / "runs"], tmp_path / "out", window=1)
+    assert "skipped" in capsys.readouterr().err
+    assert time.monotonic() - start < 120

@@ -11,7 +11,7 @@ import pandas as pd
 
 from ..common.safe_files import load_yaml_file
 from ..metrics import METRIC_NAMES
-from ..run import CONFIG_FILE, EVAL_DIR, eval_protocol, load_config, own_eval_dir
+from ..run import CONFIG_FILE, EVAL_DIR, check_no_symlinks, eval_protocol, load_config, own_eval_dir
 from ..settings import setting_label
 
 CELL_KEYS = ["algo", "penetration", "reward"]
@@ -94,6 +94,11 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
             print(f"warning: skipped {run}: {err}", file=sys.stderr)
             continue
         if setting is not None and setting_label(cfg) != setting:
+            continue
+        try:
+            check_no_symlinks(run)  # its tables are opened: never a pipe that would block the read
+        except ValueError as err:
+            print(f"warning: skipped {run}: {err}", file=sys.stderr)
             continue
         key = (cfg.algo, float(cfg.env["penetration"]), cfg.reward, int(cfg.seed))
         if key in seen:  # the same cell twice (runs/* holds repeats): the newer one counts
