@@ -326,13 +326,12 @@ class GreedyEvaluator(BaseCallback):
 
     def _log(self, episodes: int, metrics: dict[str, float], mean_return: float) -> None:
         """One row per evaluation (rows past a resumed checkpoint are trimmed like progress.csv)."""
-        path = self.run_dir / EVAL_LOG
+        from .common.safe_files import write_inside
+
         values = {**metrics, "episodes": episodes, "team_return": mean_return}
-        new = not path.exists()
-        with path.open("a") as fh:
-            if new:
-                fh.write(",".join(EVAL_FIELDS) + "\n")
-            fh.write(",".join(str(values[k]) for k in EVAL_FIELDS) + "\n")
+        head = "" if (self.run_dir / EVAL_LOG).exists() else ",".join(EVAL_FIELDS) + "\n"
+        write_inside(self.run_dir, EVAL_LOG, head + ",".join(str(values[k]) for k in EVAL_FIELDS) + "\n",
+                     append=True)
 
 
 def _saved_score(best: Path, bound: float | None) -> tuple[float, ...]:

@@ -18,6 +18,7 @@ from envs.highway.highway import KEEP_HOLD
 from envs.highway.profiles import profile_env
 
 from .algos import default_hyperparams, load_model_file, make_algo_env
+from .common.safe_files import write_inside
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
 from .run import (
@@ -281,7 +282,7 @@ def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
 
 def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], seed: int) -> None:
     """One line per trial (``eval/trials.csv``): what a report needs to aggregate over seeds
-    and trials (mean +- std, interquartile mean with bootstrap intervals)."""
+    and trials (mean +- std, intervals over seeds)."""
     import pandas as pd
 
     lines = [{"run": row["run"], "checkpoint": row["checkpoint"], "model": row["model"], "algo": row["algo"],
@@ -289,7 +290,6 @@ def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], 
               "flow_per_lane": row["flow_per_lane"], "mode": row["mode"], "trial": i,
               "trial_seed": seed + i, "episodes": row["episodes"], **r.metrics,
               "return": r.mean_return} for i, r in enumerate(results)]
-    folder.mkdir(parents=True, exist_ok=True)
     frame = pd.DataFrame(lines)
     path = folder / "trials.csv"
     if path.exists():  # the other model's trials (best beside final) stay
@@ -299,7 +299,8 @@ def write_trials(folder: Path, row: dict[str, Any], results: list[TrialResult], 
             old = pd.DataFrame()
         if "model" in old.columns:
             frame = pd.concat([old[old["model"] != row["model"]], frame], ignore_index=True)
-    frame.to_csv(path, index=False)
+    write_inside(folder.parent.parent, Path(folder.parent.name) / folder.name / "trials.csv",
+                 frame.to_csv(index=False))
 
 
 def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
@@ -307,7 +308,6 @@ def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
     models (a checkpoint evaluated alone) kept from before."""
     import pandas as pd
 
-    folder.mkdir(parents=True, exist_ok=True)
     path = folder / "metrics.csv"
     if path.exists():
         try:
@@ -319,7 +319,10 @@ def write_tables(folder: Path, rows: list[dict[str, Any]]) -> None:
                 not in new and not str(r.get("run", "")).startswith("reference:")]
         models = [r for r in rows if not str(r["run"]).startswith("reference:")]
         rows = [*models, *kept, *(r for r in rows if str(r["run"]).startswith("reference:"))]
-    pd.DataFrame(rows).to_csv(path, index=False)
     notes = "".join(f"\n- {line}" for line in setting_notes(rows))
-    (folder / "metrics.md").write_text(table_frame(rows).to_markdown(index=False) + "\n" + notes
-                                       + ("\n" if notes else ""))
+    # the run folder's eval/<setting>/: written so that a link planted meanwhile is replaced,
+    # never written through (the run folder itself was checked when the command started)
+    root, rel = folder.parent.parent, Path(folder.parent.name) / folder.name
+    write_inside(root, rel / "metrics.csv", pd.DataFrame(rows).to_csv(index=False))
+    write_inside(root, rel / "metrics.md", table_frame(rows).to_markdown(index=False) + "\n" + notes
+                 + ("\n" if notes else ""))

@@ -384,7 +384,10 @@ def named_model(run_dir: Path, name: str) -> Path | None:
 
 def save_sidecar(model_path: Path, data: dict[str, Any]) -> None:
     """Facts that travel with a checkpoint: episodes done, reward state (CR's estimate)."""
-    model_path.with_suffix(".json").write_text(json.dumps(data, indent=1))
+    from .common.safe_files import write_inside
+
+    path = Path(model_path).with_suffix(".json")  # a link planted meanwhile is replaced, not written through
+    write_inside(path.parent, path.name, json.dumps(data, indent=1))
 
 
 SIDECAR_KEYS = {"episodes": int, "num_timesteps": int, "reward_state": dict, "return_scaling": dict,

@@ -463,3 +463,29 @@ def test_a_pipe_or_a_hard_link_in_a_run_folder_is_refused_by_evaluate_and_skippe
     build_report([tmp_path / "runs"], tmp_path / "out", window=1)
     assert "skipped" in capsys.readouterr().err
     assert time.monotonic() - start < 120
+
+
+def test_a_link_planted_while_evaluating_is_replaced_never_written_through(tmp_path, monkeypatch):
+    """The link check runs when a command starts; a link planted after it (here: the table
+    file made a link to a file outside, just before the tables are written) is replaced."""
+    from sb3_diffrew import evaluation
+    from sb3_diffrew.run import load_config, own_eval_dir
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    own = own_eval_dir(run, load_config(run))
+    real = evaluation.run_trials
+
+    def plant_then_run(*args, **kwargs):
+        result = real(*args, **kwargs)
+        own.mkdir(parents=True, exist_ok=True)
+        (own / "metrics.csv").unlink(missing_ok=True)  # the table about to be written: now a link
+        (own / "metrics.csv").symlink_to(victim)
+        return result
+
+    monkeypatch.setattr(evaluation, "run_trials", plant_then_run)
+    argv = [str(run), "--trials", "1", "--episodes", "1", "--no-progress", "--no-reference"]
+    assert evaluate.main(argv) == 0
+    assert victim.read_text() == "precious\n"
+    assert not (own / "metrics.csv").is_symlink() and "run," in (own / "metrics.csv").read_text()

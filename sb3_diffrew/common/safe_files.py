@@ -79,3 +79,69 @@ def load_yaml_file(path: Path) -> Any:
         return load_yaml_text(text)
     except yaml.YAMLError as err:
         raise ValueError(f"{path} is not valid YAML here: {err}") from None
+
+
+def _open_dir(root: Path, parts: tuple[str, ...]) -> int:
+    """A descriptor of ``root/parts...``, each component opened without following a link
+    (made where missing); OSError naming it if one is a link or not a folder."""
+    flags = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0)
+    fd = os.open(root, flags)
+    try:
+        for part in parts:
+            try:
+                os.mkdir(part, 0o755, dir_fd=fd)
+            except FileExistsError:
+                pass
+            try:
+                child = os.open(part, flags, dir_fd=fd)
+            except OSError as err:
+                raise OSError(f"{Path(root, *parts)}: {part} is a link or not a folder ({err.strerror}): "
+                              "refusing to write through it") from None
+            os.close(fd)
+            fd = child
+        return fd
+    except BaseException:
+        os.close(fd)
+        raise
+
+
+def _write_all(fd: int, payload: bytes) -> None:
+    view = memoryview(payload)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+def write_inside(root: Path, relative: str | Path, data: str | bytes, append: bool = False) -> Path:
+    """Write ``data`` to ``root/relative`` so that it stays inside ``root`` at the moment of the
+    write: no component is followed through a link, and the file is replaced atomically (a
+    new file renamed over the old name, which replaces a planted link or hard link instead of
+    writing through it); ``append`` adds to the file, refusing one that is a link or has
+    another name. ``root`` itself is the caller's (checked when the command starts)."""
+    rel = Path(relative)
+    payload = data.encode() if isinstance(data, str) else data
+    fd = _open_dir(Path(root), rel.parts[:-1])
+    name = rel.name
+    try:
+        if append:
+            out = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0), 0o644,
+                          dir_fd=fd)
+            try:
+                info = os.fstat(out)
+                if not stat.S_ISREG(info.st_mode) or info.st_nlink > 1:
+                    raise OSError(f"{Path(root, rel)} is not a regular file with one name: refusing to "
+                                  "append to it")
+                _write_all(out, payload)
+            finally:
+                os.close(out)
+        else:
+            tmp = f".{name}.tmp{os.getpid()}"
+            out = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644,
+                          dir_fd=fd)
+            try:
+                _write_all(out, payload)
+            finally:
+                os.close(out)
+            os.rename(tmp, name, src_dir_fd=fd, dst_dir_fd=fd)
+    finally:
+        os.close(fd)
+    return Path(root) / rel
