@@ -30,9 +30,12 @@ from sb3_diffrew.evaluation import run_episodes  # noqa: E402
 from sb3_diffrew.vec_env import make_vec_env  # noqa: E402
 
 
-def train(algo: str, episodes: int, seed: int = 0, n_envs: int = 2, n_seats: int = 8):
+def train(algo: str, episodes: int, seed: int = 0, n_envs: int = 2, n_seats: int = 8, progress: bool = False):
     """A stock SB3 model trained for ``episodes`` episodes (of all copies) of DR at 50 %, and
     its greedy evaluation on 2 episodes."""
+    import torch
+
+    torch.set_num_threads(1)  # torch's default, a thread per core, fights the env worker processes
     cfg = HighwayConfig(penetration=0.5)
     venv = make_vec_env(cfg, "dr", n_envs=n_envs, n_seats=n_seats)
     venv.seed(seed)
@@ -43,7 +46,7 @@ def train(algo: str, episodes: int, seed: int = 0, n_envs: int = 2, n_seats: int
         else:
             model = DQN("MlpPolicy", venv, learning_starts=cfg.episode_steps * venv.num_envs,
                         seed=seed, device="cpu", verbose=0)
-        model.learn(total_timesteps=episodes // n_envs * cfg.episode_steps * venv.num_envs)
+        model.learn(total_timesteps=episodes // n_envs * cfg.episode_steps * venv.num_envs, progress_bar=progress)
         result = run_episodes(model, venv, episodes=2)
     finally:
         venv.close()
@@ -55,7 +58,7 @@ def main() -> None:
     parser.add_argument("--algo", choices=("maskable_ppo", "dqn"), default="maskable_ppo")
     parser.add_argument("--episodes", type=int, default=40)
     args = parser.parse_args()
-    _, result = train(args.algo, args.episodes)
+    _, result = train(args.algo, args.episodes, progress=True)
     m = result.metrics
     print(f"algo={args.algo} episodes={args.episodes} greedy_success={m['success_rate']:.1f} "
           f"collisions_per_cav={m['collisions_per_cav']:.3f} lc_per_min={m['lc_freq']:.2f}")
