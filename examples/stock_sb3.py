@@ -46,7 +46,8 @@ def train(algo: str, episodes: int, seed: int = 0, n_envs: int = 2, n_seats: int
         else:
             model = DQN("MlpPolicy", venv, learning_starts=cfg.episode_steps * venv.num_envs,
                         seed=seed, device="cpu", verbose=0)
-        model.learn(total_timesteps=episodes // n_envs * cfg.episode_steps * venv.num_envs, progress_bar=progress)
+        steps = episodes // n_envs * cfg.episode_steps * venv.num_envs
+        model.learn(total_timesteps=steps, progress_bar=progress)
         result = run_episodes(model, venv, episodes=2)
     finally:
         venv.close()
