@@ -169,3 +169,24 @@ def test_an_installed_command_imports_a_reward_from_the_users_working_folder(tmp
                          env={k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"})
     assert out.returncode == 0, out.stderr
     assert "reward: mine:fn" in out.stdout
+
+
+def test_the_pretrained_driver_loads_and_drives_well_above_keep_with_todays_code(tmp_path, monkeypatch):
+    """`evaluate.py --pretrained driver` right after installing: the packaged model still loads
+    and drives (success above `keep` by 40 points on the same episodes), evaluated in a copy
+    under runs/, never in the package."""
+    import pandas as pd
+
+    from sb3_diffrew.cli import evaluate
+    from sb3_diffrew.pretrained import packaged
+
+    monkeypatch.chdir(tmp_path)
+    before = sorted(p.name for p in packaged("driver").iterdir())
+    assert evaluate.main(["--pretrained", "driver", "--trials", "1", "--episodes", "20", "--no-progress",
+                          "--policy", "keep"]) == 0
+    tables = list((tmp_path / "runs" / "pretrained_driver" / "eval").glob("*/metrics.csv"))
+    rows = pd.read_csv(tables[0])
+    best = rows[rows["model"] == "best"]["success_rate_mean"].iloc[0]
+    keep = rows[rows["run"] == "reference:keep"]["success_rate_mean"].iloc[0]
+    assert best > keep + 40
+    assert sorted(p.name for p in packaged("driver").iterdir()) == before

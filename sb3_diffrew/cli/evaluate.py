@@ -37,6 +37,7 @@ from sb3_diffrew.evaluation import (
     table_frame,
     write_tables,
 )
+from sb3_diffrew.pretrained import PRETRAINED, materialise
 from sb3_diffrew.resources import MAX_THREADS
 from sb3_diffrew.run import find_run_dir, load_config
 
@@ -83,6 +84,9 @@ def parse_args(argv: list[str] | None):
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("runs", nargs="*", type=Path, metavar="RUN_OR_CHECKPOINT",
                    help="run folders or checkpoint files; 'latest' is the newest run in runs/")
+    p.add_argument("--pretrained", choices=PRETRAINED, default=None,
+                   help="evaluate a driver that ships with the package (copied into runs/pretrained_<name>/ "
+                        "first): driver, the main job's best model")
     p.add_argument("--policy", choices=REFERENCE_POLICIES, action="append", default=[],
                    help="also (or only) evaluate a reference policy: keep (speed and lane), "
                         "random (legal actions), sumo (SUMO drives the CAVs); repeatable")
@@ -106,6 +110,8 @@ def parse_args(argv: list[str] | None):
     p.add_argument("--num-threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    if args.pretrained is not None:
+        args.runs.append(materialise(args.pretrained))
     if not args.runs and not args.policy:
         p.error("give run folders (or 'latest') and/or --policy keep|random|sumo")
     if not args.runs:  # reference policies only: these flags would do nothing
