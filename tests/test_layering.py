@@ -21,7 +21,7 @@ FLOORS = {
     "sb3_diffrew.run": 7,
     "sb3_diffrew.settings": 8,
     "sb3_diffrew.evaluation": 9, "sb3_diffrew.plot": 9, "sb3_diffrew.report": 9, "sb3_diffrew.sweep": 9,
-    "sb3_diffrew.callbacks": 10, "sb3_diffrew.export": 10, "sb3_diffrew.stress": 10,
+    "sb3_diffrew.callbacks": 10, "sb3_diffrew.export": 10, "sb3_diffrew.stress": 10, "sb3_diffrew.replay": 10,
     "sb3_diffrew.training": 11,
     "sb3_diffrew.cli": 12, "sb3_diffrew.__main__": 13,
 }

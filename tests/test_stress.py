@@ -46,3 +46,24 @@ def test_an_unknown_axis_or_a_run_without_best_exits_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         stress_main([str(run), "--out", str(tmp_path / "s")])
     assert stop.value.code == 2 and "no best model" in capsys.readouterr().err
+
+
+def test_a_failure_found_in_an_evaluation_replays_at_the_same_decision(tmp_path):
+    """A barely trained policy collides or leaves in a wrong lane; each failure's trial seed,
+    episode and decision replay it deterministically, on film."""
+    from sb3_diffrew.cli import evaluate
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    out = tmp_path / "failures"
+    assert evaluate.main([str(run), "--trials", "1", "--episodes", "3", "--seed", "3", "--no-progress",
+                          "--no-reference", "--save-failures", str(out), "--max-clips", "1"]) == 0
+    found = pd.read_csv(out / run.name / "failures.csv")
+    assert len(found) > 0 and set(found["outcome"]) <= {"collision", "wrong_lane", "stalled"}
+    first = found.iloc[0]
+    assert (out / run.name / first["clip"]).stat().st_size > 0
+    from sb3_diffrew.replay import replay
+
+    _, seen = replay(run, int(first["trial_seed"]), int(first["episode"]), int(first["step"]),
+                     tmp_path / "again.mp4", before=2, after=0)
+    assert seen  # the same failure at the same decision
+    assert "--trial-seed" in first["command"] and "sb3_diffrew.replay" in first["command"]

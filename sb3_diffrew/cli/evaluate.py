@@ -107,6 +107,11 @@ def parse_args(argv: list[str] | None):
                    help="record the same 30 s as an MP4 video (H.264; the first model of the first run)")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI)")
     p.add_argument("--plot", type=Path, default=None, help="also draw training curves to this PNG")
+    p.add_argument("--save-failures", type=Path, default=None, metavar="DIR",
+                   help="also find every collision, wrong-lane exit and stall of each run's best model on "
+                        "this protocol: DIR/<run>/failures.csv with a replay command each, and clips of the "
+                        "first --max-clips (python -m sb3_diffrew.replay)")
+    p.add_argument("--max-clips", type=int, default=10, help="clips filmed per run with --save-failures")
     p.add_argument("--num-threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
@@ -125,6 +130,8 @@ def parse_args(argv: list[str] | None):
         p.error(f"--num-threads={args.num_threads} is out of range: allowed is 1..{MAX_THREADS}")
     if args.trials < 1 or args.episodes < 1:
         p.error("--trials and --episodes must be >= 1")
+    if args.max_clips < 0:
+        p.error(f"--max-clips={args.max_clips} must be >= 0")
     # trial k runs SUMO with seed + k: every one of them must be a seed SUMO takes
     if not 0 <= args.seed or args.seed + args.trials - 1 > MAX_SEED:
         p.error(f"--seed={args.seed} with --trials={args.trials} is out of range: trial seeds run from "
@@ -213,6 +220,17 @@ def main(argv: list[str] | None = None) -> int:
 
         plot_runs([Path(r) for r in args.runs], args.plot)
         print(f"training curves: {args.plot}")
+    if args.save_failures is not None and args.runs:
+        from sb3_diffrew.evaluation import resolve_checkpoint
+        from sb3_diffrew.replay import save_failures
+
+        for target in args.runs:
+            run_dir, model = resolve_checkpoint(Path(target))
+            table = save_failures(run_dir, args.save_failures, args.trials, args.episodes, args.seed,
+                                  args.max_clips, model_name=model.stem if model.stem in ("best", "final")
+                                  else "best")
+            failures = sum(1 for _ in open(table)) - 1
+            print(f"failures of {run_dir.name}: {failures} ({table}; each line's command replays it)")
     return 0
 
 
