@@ -84,6 +84,12 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
     """ValueError where ``vec_env`` cannot carry what ``algo`` and ``reward`` read."""
     if vec_env not in VEC_ENVS:
         raise ValueError(f"unknown vec_env {vec_env!r}: allowed are {VEC_ENVS}")
+    if vec_env == "supersuit":
+        import importlib.util
+
+        if importlib.util.find_spec("supersuit") is None:
+            raise ValueError("--vec-env supersuit needs SuperSuit, an extra: pip install "
+                             "'sb3-diffrew[supersuit]' (or pip install -e '.[supersuit]' in a clone)")
     if vec_env == "supersuit" and reads_state:
         raise ValueError(f"--vec-env supersuit carries no global state, which {algo} reads "
                          "(its mixer or critic): use ippo or madqn, or --vec-env seats")

@@ -124,3 +124,18 @@ def test_supersuit_path_refuses_what_it_cannot_carry(tmp_path, capsys, argv, mes
         train.main([*argv, "--run-dir", str(tmp_path)])
     assert err.value.code == 2 and message in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_without_the_supersuit_extra_the_supersuit_path_says_how_to_install_it(monkeypatch, capsys):
+    import importlib.util
+
+    from sb3_diffrew.cli import train
+
+    real = importlib.util.find_spec
+    def find_spec(name, *args):
+        return None if name == "supersuit" else real(name, *args)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    with pytest.raises(SystemExit) as stop:
+        train.main(["--algo", "ippo", "--vec-env", "supersuit", "--print-config"])
+    assert stop.value.code == 2 and "sb3-diffrew[supersuit]" in capsys.readouterr().err
