@@ -69,7 +69,7 @@ _QMIX = {
     "hypernet_dim": "library", "grad_clip": "library", "optimizer": "paper", "rmsprop_alpha": "paper",
     "rmsprop_eps": "paper", "td_lambda": "library", "double_q": "library", "seat_id": "beyond",
     "updates_per_episode": "ours", "local_q_l1": "beyond", "zero_state": "beyond",
-    "mix_empty_seats": "beyond", "normalize_reward": "beyond",
+    "mix_empty_seats": "beyond", "normalize_reward": "beyond", "mixer": "paper",
 }
 
 SOURCES: dict[str, str] = {

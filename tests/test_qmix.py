@@ -288,3 +288,22 @@ def test_qmix_trains_with_its_rewards_scaled(tmp_path):
     run = run_train(tmp_path, "qmix", "dr", episodes=3, extra=["--set", "normalize_reward=true"])
     assert "normalize_reward: true" in (run / "config.yaml").read_text()
     assert (run / "final.safetensors").exists()
+
+
+def test_vdn_is_qmix_with_the_sum_of_the_agents_q_values_and_trains_through_train_py(tmp_path):
+    """`--set mixer=vdn`: Q_tot is exactly the sum of the agents' Q-values (no state, no weights),
+    and a VDN run trains, saves, and evaluates like a QMIX one."""
+    import torch as th
+    import yaml
+    from test_training import run_train
+
+    from sb3_diffrew.algos.qmix.policies import VDNMixer
+    from sb3_diffrew.cli import evaluate
+
+    qs = th.randn(4, 7, 8)
+    assert th.equal(VDNMixer(8)(qs, th.randn(4, 7, 93)), qs.sum(-1))
+    assert not list(VDNMixer(8).parameters())
+    run = run_train(tmp_path, "qmix", "dr", episodes=3, extra=["--set", "mixer=vdn"])
+    assert yaml.safe_load((run / "config.yaml").read_text())["hyperparams"]["mixer"] == "vdn"
+    argv = [str(run), "--trials", "1", "--episodes", "1", "--no-progress", "--no-reference"]
+    assert evaluate.main(argv) == 0

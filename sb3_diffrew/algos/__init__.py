@@ -116,6 +116,7 @@ RANGES: dict[str, tuple[float, float, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "epsilon_schedule": ("episodic", "linear"),
     "optimizer": ("rmsprop", "adam"),
+    "mixer": ("qmix", "vdn"),
 }
 
 

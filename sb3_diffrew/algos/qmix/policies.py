@@ -116,6 +116,21 @@ class QMixer(nn.Module):
         return (th.bmm(hidden, w2) + v).view(lead)
 
 
+class VDNMixer(nn.Module):
+    """VDN (Sunehag et al. 2018): Q_tot = the sum of the agents' Q-values, no state, no weights;
+    QMIX's additive special case (EPyMARL and BenchMARL ship both)."""
+
+    def __init__(self, n_agents: int, *_: Any) -> None:
+        super().__init__()
+        self.n_agents = n_agents
+
+    def forward(self, agent_qs: th.Tensor, states: th.Tensor) -> th.Tensor:
+        return agent_qs.sum(dim=-1)
+
+
+MIXERS = {"qmix": QMixer, "vdn": VDNMixer}
+
+
 class QMIXPolicy(BasePolicy):
     """The agent network and the mixer (learned together by one optimiser) and their targets.
 
@@ -133,6 +148,7 @@ class QMIXPolicy(BasePolicy):
     :param hypernet_dim: hypernetwork hidden size
     :param seat_id: add a one-hot seat id to the agent input
     :param local_head: build the authors' second "local Q" head
+    :param mixer: ``qmix`` (the hypernetwork mixer) or ``vdn`` (the sum of the agents' Q-values)
     :param optimizer_class: optimiser of the agent and mixer parameters
     :param optimizer_kwargs: its keyword arguments besides the learning rate
     """
@@ -141,14 +157,14 @@ class QMIXPolicy(BasePolicy):
                  lr_schedule: Schedule, n_agents: int, state_dim: int, hidden_dim: int = 64,
                  mixer_embed_dim: int = 32, hypernet_dim: int = 64, seat_id: bool = False,
                  local_head: bool = False, optimizer_class: type[th.optim.Optimizer] = th.optim.RMSprop,
-                 optimizer_kwargs: dict[str, Any] | None = None) -> None:
+                 optimizer_kwargs: dict[str, Any] | None = None, mixer: str = "qmix") -> None:
         super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
                          optimizer_kwargs=optimizer_kwargs)
         self.n_agents, self.n_actions = n_agents, int(action_space.n)
         self.obs_dim, self.hidden_dim, self.seat_id = int(observation_space.shape[0]), hidden_dim, seat_id
         input_dim = self.obs_dim + self.n_actions + (n_agents if seat_id else 0)
         self.agent = RNNAgent(input_dim, self.n_actions, hidden_dim, local_head=local_head)
-        self.mixer = QMixer(n_agents, state_dim, mixer_embed_dim, hypernet_dim)
+        self.mixer = MIXERS[mixer](n_agents, state_dim, mixer_embed_dim, hypernet_dim)
         self.target_agent = copy.deepcopy(self.agent)
         self.target_mixer = copy.deepcopy(self.mixer)
         self.optimizer = optimizer_class(self.learned_parameters(), lr=lr_schedule(1),

@@ -56,6 +56,8 @@ class QMIX(BaseAlgorithm):
     :param updates_per_episode: learner updates per finished episode
     :param local_q_l1: weight of the authors' L1 term on a second "local Q" head added to the
         agent's Q-values (their code: 0.1); 0 builds no such head
+    :param mixer: ``qmix`` (the paper's: a monotonic hypernetwork mixer conditioned on the
+        global state) or ``vdn`` (beyond the paper: Q_tot is the sum of the agents' Q-values)
     :param zero_state: feed the mixer an all-zero state, as the authors' code did (looks like
         a bug: the mixer then ignores the state); off in every profile
     :param mix_empty_seats: let empty seats' Q-values into the mixer, as the authors' code
@@ -89,13 +91,16 @@ class QMIX(BaseAlgorithm):
                  mixer_embed_dim: int = 32, hypernet_dim: int = 64, grad_clip: float = 10.0,
                  optimizer: str = "rmsprop", rmsprop_alpha: float = 0.99, rmsprop_eps: float = 1e-5,
                  td_lambda: float = 0.0, double_q: bool = True, seat_id: bool = False,
-                 updates_per_episode: int = 1, local_q_l1: float = 0.0, zero_state: bool = False,
+                 updates_per_episode: int = 1, local_q_l1: float = 0.0, mixer: str = "qmix",
+                 zero_state: bool = False,
                  mix_empty_seats: bool = False, normalize_reward: bool = False,
                  update_threads: int | None = None,
                  dims: dict[str, int] | None = None,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None,
                  verbose: int = 0, seed: int | None = None, device: th.device | str = "auto",
                  _init_setup_model: bool = True) -> None:
+        if mixer not in ("qmix", "vdn"):
+            raise ValueError(f"mixer={mixer!r} is unknown: allowed are 'qmix', 'vdn'")
         if optimizer not in ("rmsprop", "adam"):
             raise ValueError(f"optimizer={optimizer!r} is unknown: allowed are 'rmsprop', 'adam'")
         if epsilon_schedule not in ("episodic", "linear"):
@@ -117,7 +122,7 @@ class QMIX(BaseAlgorithm):
         self.rmsprop_alpha, self.rmsprop_eps = rmsprop_alpha, rmsprop_eps
         self.td_lambda, self.double_q, self.seat_id = td_lambda, double_q, seat_id
         self.updates_per_episode, self.local_q_l1 = updates_per_episode, local_q_l1
-        self.zero_state, self.mix_empty_seats = zero_state, mix_empty_seats
+        self.zero_state, self.mix_empty_seats, self.mixer_kind = zero_state, mix_empty_seats, mixer
         self.normalize_reward = normalize_reward
         if update_threads is not None and (isinstance(update_threads, bool)
                                            or not isinstance(update_threads, int) or update_threads < 1):
@@ -153,7 +158,7 @@ class QMIX(BaseAlgorithm):
             self.observation_space, self.action_space, self.lr_schedule, n_agents=d["n_seats"],
             state_dim=d["state_dim"], hidden_dim=self.hidden_dim, mixer_embed_dim=self.mixer_embed_dim,
             hypernet_dim=self.hypernet_dim, seat_id=self.seat_id, local_head=self.local_q_l1 > 0,
-            **optim, **self.policy_kwargs).to(self.device)
+            mixer=self.mixer_kind, **optim, **self.policy_kwargs).to(self.device)
         self.replay_buffer = EpisodeBuffer(self.buffer_size, d["episode_steps"], d["n_seats"],
                                            d["obs_dim"], d["state_dim"], d["n_actions"])
 
