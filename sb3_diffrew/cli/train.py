@@ -107,10 +107,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
                         "more fight the env workers)")
     p.add_argument("--update-threads", type=int, default=None,
                    help="QMIX: torch threads during its updates, which the env copies wait out "
-                        "(default 2, measured 1.3x faster updates on 2 cores, on any machine: the "
-                        "count changes float rounding, so the same command gives the same run; "
-                        "MAPPO's and MADQN's updates stay on --num-threads: a second thread did "
-                        "not help them)")
+                        "(default 2 on any machine: the count changes float rounding, so the same "
+                        "command gives the same run; MAPPO's and MADQN's updates stay on "
+                        "--num-threads; measured in docs/training.md)")
     p.add_argument("--n-seats", type=int, default=None,
                    help="learner seats per env copy (rows the learner computes on; docs/vector-layer.md; "
                         "default: 8 up to 50 %% penetration, 20 above; authors profile: 25)")
