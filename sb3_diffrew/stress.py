@@ -10,13 +10,14 @@ hour per lane); sensor noise on what the CAVs observe of positions and speeds (s
 1, 2 m and m/s at once: ``noise``); human drivers' imperfection (Krauss ``sigma``), headway
 (``tau``) and lane-change aggressiveness (``lcAssertive``). Runs of one setting, algorithm and
 reward are one driver, their seeds its replicates: each cell is the mean over seeds of the
-seeds' ``best`` models with a 95 % Student-t interval (none with one seed).
+seeds' ``best`` models with a 95 % Student-t interval, clipped to the metric's range (none
+with one seed).
 
 Writes ``stress.csv`` (one row per condition and model or reference), ``stress.md`` (a table
 per axis) and ``stress_success.png`` / ``stress_collisions.png`` (heat maps, the interval's
-half-width in each cell) into ``--out``. Every evaluated row is kept in ``--out/rows/`` as it
-finishes, so a stopped command goes on where it was; nothing is written into the run folders
-(a stress evaluation is never the run's own table).
+half-width in each cell) into ``--out``. Every evaluated row is kept in
+``--out/rows/<protocol>/`` as it finishes, so a stopped command goes on where it was; nothing
+is written into the run folders (a stress evaluation is never the run's own table).
 """
 
 from __future__ import annotations
@@ -136,7 +137,9 @@ def summarise(rows: list[dict[str, Any]]):
         line = {"axis": axis, "value": float(value), "driver": driver, "seeds": int(group["seed"].nunique())}
         for metric in METRICS:
             mean, lo, hi = mean_interval(group[f"{metric}_mean"].to_numpy(dtype=float))
-            line.update({metric: mean, f"{metric}_lo": lo, f"{metric}_hi": hi})
+            top = 100.0 if metric == "success_rate" else np.inf  # a share cannot leave its range
+            line.update({metric: mean, f"{metric}_lo": float(np.clip(lo, 0.0, top)),
+                         f"{metric}_hi": float(np.clip(hi, 0.0, top))})
         out.append(line)
     return pd.DataFrame(out)
 
@@ -266,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         check_no_symlinks(args.out)
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
-    rows_dir = args.out / "rows"
+    rows_dir = args.out / "rows" / f"t{args.trials}x{args.episodes}_s{args.seed}"  # one protocol each
     rows_dir.mkdir(parents=True, exist_ok=True)
     jobs = jobs_for(runs, axes, args.trials, args.episodes, args.seed, rows_dir)
     from tqdm import tqdm

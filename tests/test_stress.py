@@ -26,7 +26,7 @@ def test_the_stress_matrix_drives_every_model_beside_keep_and_sumo_and_resumes(t
     assert "## noise" in text and "## flow_per_lane" in text and "SUMO's driver succeeds" in text
     assert (out / "stress_success.png").stat().st_size > 0 and (out / "stress_collisions.png").exists()
     assert {run: sorted(p.name for p in run.iterdir()) for run in runs} == before  # nothing written there
-    kept = sorted((out / "rows").glob("*.json"))
+    kept = sorted((out / "rows").glob("*/*.json"))
     assert len(kept) == 12
     stamps = {p: p.stat().st_mtime_ns for p in kept[1:]}
     kept[0].unlink()  # as if the command had stopped before this row
