@@ -118,7 +118,7 @@ def success_pick(run: Path) -> Path:
     return path
 
 
-def summary(frame: pd.DataFrame, command: str) -> str:
+def summary(frame: pd.DataFrame, command: str, name: str) -> str:
     """Mean over seeds (lowest - highest seed) per algorithm, reward, variant and model."""
     if frame.empty:
         return f"`{command}`\n\nNo run kept yet.\n"
@@ -141,7 +141,39 @@ def summary(frame: pd.DataFrame, command: str) -> str:
     named = list(dict.fromkeys(frame["variant"]))
     if len(named) == 2:
         lines += ["", *differences(frame, *named)]
+    lines += ["", *training_curves(frame, name)]
     return "\n".join(lines) + "\n"
+
+
+def training_curves(frame: pd.DataFrame, name: str, window: int = 250) -> list[str]:
+    """The sampled policy's training success and collisions per CAV (``progress.csv``, the mean
+    of the last ``window`` episodes) at each quarter of the budget, mean over seeds."""
+    runs = frame.drop_duplicates("run")
+    curves = {}
+    for r in runs.itertuples():
+        path = RESULTS / name / r.run / "progress.csv"
+        if path.exists():
+            p = pd.read_csv(path, usecols=["episode", "success_rate", "collisions_per_cav"])
+            curves[r.run] = p.set_index("episode").rolling(window, min_periods=min(window, 50)).mean()
+    if not curves:
+        return []
+    budget = int(min(c.index.max() for c in curves.values()))
+    marks = [budget * q // 4 for q in (1, 2, 3, 4)]
+    head = " | ".join(f"{m}" for m in marks)
+    lines = [f"Training (sampled actions), success (%) / collisions per CAV over the last {window} episodes "
+             f"at episodes {', '.join(map(str, marks))}, mean over seeds:", "",
+             f"| algorithm | reward | variant | seeds | {head} |", "|---|---|---|---|" + "---|" * len(marks)]
+    for (algo, reward, variant), group in runs.groupby(["algo", "reward", "variant"], sort=False):
+        have = [curves[r] for r in group["run"] if r in curves]
+        if not have:
+            continue
+        cells = []
+        for m in marks:
+            success = sum(float(c["success_rate"].asof(m)) for c in have) / len(have)
+            collisions = sum(float(c["collisions_per_cav"].asof(m)) for c in have) / len(have)
+            cells.append(f"{success:.1f} / {collisions:.3f}")
+        lines.append(f"| {algo} | {reward.upper()} | {variant} | {len(have)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def differences(frame: pd.DataFrame, first: str, second: str) -> list[str]:
@@ -214,7 +246,7 @@ def main() -> None:
     frame = pd.DataFrame(rows, columns=list(COLUMNS))
     frame.to_csv(RESULTS / f"{args.name}.csv", index=False)
     command = "python benchmarks/kept_runs.py " + shlex.join(a for a in sys.argv[1:] if a != "--summary-only")
-    (RESULTS / f"{args.name}.md").write_text(summary(frame, command))
+    (RESULTS / f"{args.name}.md").write_text(summary(frame, command, args.name))
     print((RESULTS / f"{args.name}.md").read_text())
 
 
