@@ -10,8 +10,9 @@ models are evaluated greedily with the evaluation protocol (``--trials`` x ``--e
 episodes, trial seeds 1000, 1001, ...). What a later reader needs is copied to
 ``benchmarks/results/<name>/<run>/``, which is committed: ``config.yaml``, ``command.txt``,
 ``progress.csv``, ``eval_progress.csv`` (the training-time evaluations), ``best.json``,
-``final.json`` and ``driver.csv`` (the two models' rows). A run whose ``driver.csv`` is kept is
-skipped, so the command resumes where a stopped one ended, on this machine or a fresh clone.
+``final.json``, the two models (small safetensors) and ``driver.csv`` (their rows). A run
+whose ``driver.csv`` is kept is skipped, so the command resumes where a stopped one ended, on
+this machine or a fresh clone.
 ``--jobs`` runs that many at a time (speed only: each run is the run ``train.py`` makes alone).
 
 Writes ``benchmarks/results/<name>.csv`` (every kept row) and ``<name>.md``: per algorithm,
@@ -36,7 +37,8 @@ sys.path.insert(0, str(ROOT))
 import pandas as pd  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
-KEPT_FILES = ("config.yaml", "command.txt", "progress.csv", "eval_progress.csv", "best.json", "final.json")
+KEPT_FILES = ("config.yaml", "command.txt", "progress.csv", "eval_progress.csv", "best.json", "final.json",
+              "best.safetensors", "final.safetensors")  # small models (~127 KB for PPO)
 DRIVER = "driver.csv"
 COLUMNS = ("run", "algo", "reward", "variant", "seed", "model", "model_episodes", "success_rate_mean",
            "lc_freq_mean", "collisions_per_cav_mean", "avg_speed_mean", "trials", "episodes")
