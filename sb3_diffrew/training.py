@@ -140,6 +140,10 @@ def _learn(model, remaining: int, resume, callbacks: list, saver, run_dir: Path,
     try:
         model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not resume)
     except (KeyboardInterrupt, _Terminate):
+        if getattr(saver, "model", None) is None:  # before learn() set the callbacks up
+            print(f"\ninterrupted before the first step: no checkpoint to resume from; start {run_dir} "
+                  f"again (rm -r {run_dir}) or under another --run-name")
+            raise KeyboardInterrupt from None
         path = saver.save(episode_log.episodes)
         print(f"\ninterrupted: checkpoint {path} written; continue with --resume {run_dir}")
         raise KeyboardInterrupt from None

@@ -489,3 +489,17 @@ def test_a_link_planted_while_evaluating_is_replaced_never_written_through(tmp_p
     assert evaluate.main(argv) == 0
     assert victim.read_text() == "precious\n"
     assert not (own / "metrics.csv").is_symlink() and "run," in (own / "metrics.csv").read_text()
+
+
+def test_ctrl_c_before_the_first_step_says_so_instead_of_an_attribute_error(tmp_path, monkeypatch, capsys):
+    from sb3_diffrew.algos.mappo import MAPPO
+
+    def interrupted(self, *args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(MAPPO, "_setup_learn", interrupted)
+    argv = ["--algo", "ippo", "--episodes", "2", "--run-dir", str(tmp_path), "--run-name", "cut",
+            "--no-progress", *TINY]
+    assert train.main(argv) == 130
+    out = capsys.readouterr()
+    assert "interrupted before the first step" in out.out and "AttributeError" not in out.err
