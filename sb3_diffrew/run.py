@@ -65,6 +65,9 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_decision_interval(cfg.decision_interval, cfg.scenario)
         check_seat_order(cfg.seat_order)
         check_horizon(cfg.horizon, cfg.algo, cfg.vec_env)
+        if cfg.vec_env == "supersuit" and cfg.n_seats != cfg.scenario.n_slots:
+            raise ValueError(f"n_seats={cfg.n_seats!r} with vec_env supersuit: its rows are the env's "
+                             f"{cfg.scenario.n_slots} slots (n_seats must be env.n_slots)")
         check_collision_bound(cfg.best_collision_bound)
         cfg.scenario, cfg.reward_settings  # noqa: B018 - their constructors validate every field
     except (TypeError, ValueError) as err:

@@ -503,3 +503,13 @@ def test_ctrl_c_before_the_first_step_says_so_instead_of_an_attribute_error(tmp_
     assert train.main(argv) == 130
     out = capsys.readouterr()
     assert "interrupted before the first step" in out.out and "AttributeError" not in out.err
+
+
+def test_a_config_yaml_edited_to_supersuit_with_8_seats_is_refused_not_run_short(tmp_path, capsys):
+    """It once stopped early with exit code 0 (SuperSuit's rows are the env's 25 slots)."""
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg.update(vec_env="supersuit", n_seats=8, horizon="vehicle")
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert exit_code(train.main, ["--resume", str(run), "--episodes", "3", "--no-progress"]) == 2
+    assert "n_seats" in capsys.readouterr().err
