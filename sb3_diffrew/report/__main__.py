@@ -49,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
             path = args.page
     except (FileNotFoundError, ValueError) as err:
         p.error(str(err))
+    except OSError as err:  # a read-only or full --out: nothing half-written is claimed
+        p.error(f"cannot write the report into {out}: {err.strerror or err}")
     print(f"report: {path}")
     return 0
 
