@@ -515,15 +515,14 @@ def test_a_config_yaml_edited_to_supersuit_with_8_seats_is_refused_not_run_short
     assert "n_seats" in capsys.readouterr().err
 
 
-def test_the_report_into_a_read_only_folder_exits_2_with_a_message(tmp_path, capsys):
+def test_the_report_into_a_place_it_cannot_write_exits_2_with_a_message(tmp_path, capsys):
+    """A read-only or full --out, or (here, testable as root too) a file where the folder goes."""
     from sb3_diffrew.report.__main__ import main as report_main
 
-    if os.geteuid() == 0:
-        pytest.skip("root writes into read-only folders")
     run_train(tmp_path / "runs", "ippo", "dr", episodes=1)
-    out = tmp_path / "ro"
-    out.mkdir()
-    out.chmod(0o500)
+    out = tmp_path / "taken"
+    out.write_text("a file, not a folder\n")
     with pytest.raises(SystemExit) as stop:
         report_main([str(tmp_path / "runs"), "--out", str(out)])
     assert stop.value.code == 2 and "cannot write the report" in capsys.readouterr().err
+    assert out.read_text() == "a file, not a folder\n"
