@@ -68,11 +68,18 @@ def row_key(run: Path) -> str:
     return f"{run.name}-{hashlib.sha1(str(Path(run).resolve()).encode()).hexdigest()[:8]}"
 
 
+def row_path(job: tuple) -> Path:
+    """Where a job's row is kept: ``rows/<protocol>/<axis>=<value>__<model or reference>.json``."""
+    target, axis, value, *_, rows_dir = job
+    name = f"{target[0]}@{row_key(Path(target[1]))}" if isinstance(target, tuple) else row_key(Path(target))
+    return Path(rows_dir) / f"{axis}={value:g}__{name}.json"
+
+
 def evaluate_one(job: tuple) -> dict[str, Any]:
     """One (condition, model or reference) on the protocol; the row is kept in ``rows/``."""
     target, axis, value, trials, episodes, seed, rows_dir = job
-    name = f"{target[0]}@{row_key(Path(target[1]))}" if isinstance(target, tuple) else row_key(Path(target))
-    path = Path(rows_dir) / f"{axis}={value:g}__{name}.json"
+    path = row_path(job)
+    name = path.stem.split("__", 1)[1]
     if path.exists():
         return json.loads(path.read_text())
     import torch
@@ -247,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
     p.add_argument("--jobs", type=int, default=1, help="conditions evaluated at a time (speed only)")
     p.add_argument("--out", type=Path, default=Path("stress"))
+    p.add_argument("--summary-only", action="store_true",
+                   help="evaluate nothing: the tables and heat maps of the rows kept so far")
     args = p.parse_args(argv)
     from .run import MAX_SEED, check_no_symlinks, find_run_dir
 
@@ -275,16 +284,25 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     rows = []
-    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool, \
-            tqdm(total=len(jobs), unit="condition", desc="stress") as bar:
-        for row in pool.map(evaluate_one, jobs):
-            rows.append(row)
-            bar.update(1)
+    if args.summary_only:  # what a stopped command kept, in the order it would have run
+        for job in jobs:
+            path = row_path(job)
+            if path.exists():
+                rows.append(json.loads(path.read_text()))
+        if not rows:
+            p.error(f"no row kept in {rows_dir} yet")
+    else:
+        with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool, \
+                tqdm(total=len(jobs), unit="condition", desc="stress") as bar:
+            for row in pool.map(evaluate_one, jobs):
+                rows.append(row)
+                bar.update(1)
     import pandas as pd
 
     pd.DataFrame(rows).to_csv(args.out / "stress.csv", index=False)
     summary = summarise(rows)
-    command = "python -m sb3_diffrew.stress " + " ".join(sys.argv[1:] if argv is None else argv)
+    given = sys.argv[1:] if argv is None else argv
+    command = "python -m sb3_diffrew.stress " + " ".join(a for a in given if a != "--summary-only")
     (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed))
     figures = heat_maps(summary, args.out)
     print(f"stress matrix: {args.out / 'stress.md'}, {args.out / 'stress.csv'}, "

@@ -33,6 +33,8 @@ def test_the_stress_matrix_drives_every_model_beside_keep_and_sumo_and_resumes(t
     assert stress_main(argv) == 0
     assert kept[0].exists() and all(p.stat().st_mtime_ns == t for p, t in stamps.items())  # the rest reused
     pd.testing.assert_frame_equal(pd.read_csv(out / "stress.csv"), rows)
+    assert stress_main([*argv, "--summary-only"]) == 0  # the tables from the kept rows alone
+    pd.testing.assert_frame_equal(pd.read_csv(out / "stress.csv"), rows)
 
 
 def test_an_unknown_axis_or_a_run_without_best_exits_2(tmp_path, capsys):
