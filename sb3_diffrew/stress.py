@@ -164,7 +164,7 @@ def markdown(summary, command: str, trials: int, episodes: int, seed: int) -> st
              "over seeds [95 % t interval; none with one seed]. Each axis varied alone from each run's "
              "scenario.", ""]
     for axis, group in summary.groupby("axis", sort=False):
-        lines += [f"## {axis}", "", "| value | driver | seeds | success (%) | collisions / CAV "
+        lines += [f"### {axis}", "", "| value | driver | seeds | success (%) | collisions / CAV "
                   "| LC / CAV-min | Avg. Speed (m/s) |", "|---|---|---|---|---|---|---|"]
         for r in group.itertuples():
             lines.append(f"| {r.value:g} | {r.driver} | {r.seeds} | "
