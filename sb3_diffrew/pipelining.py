@@ -5,8 +5,10 @@ An algorithm hands :meth:`GroupStepper.decide` a function ``act(rows, obs, masks
 for the rows of one group; the stepper waits for the group's copies, calls it, sends the
 actions, and goes on to the next group. ``env.step_wait()`` then returns the whole step
 through every wrapper, as if ``step_async`` had sent it. Only the seat VecEnv can step part
-of its copies (``HighwayVecEnv.copy_groups``), and only through wrappers that leave the
-observations and masks as they are (a class flag ``keeps_observations``).
+of its copies (``HighwayVecEnv.copy_groups``), and only through wrappers that either leave the
+observations and masks as they are (a class flag ``keeps_observations``) or can give a group's
+observations as they will return them (a method ``group_observations(rows, obs)``: the central
+critic's appended global state).
 """
 
 from __future__ import annotations
@@ -25,12 +27,30 @@ def pipeline_groups(env: VecEnv) -> list[list[int]] | None:
     must leave the observations and masks as they are (``keeps_observations``)."""
     layer = env
     while isinstance(layer, VecEnvWrapper):
-        # The class's own flag: SB3's VecEnvWrapper forwards unknown attributes to the env below.
-        if not getattr(type(layer), "keeps_observations", False):
+        if not (_keeps_observations(layer) or _views_groups(layer)):
             return None
         layer = layer.venv
     groups = layer.copy_groups() if hasattr(layer, "copy_groups") else []
     return groups if len(groups) > 1 else None
+
+
+def _keeps_observations(layer: VecEnvWrapper) -> bool:
+    # The class's own flag: SB3's VecEnvWrapper forwards unknown attributes to the env below.
+    return bool(getattr(type(layer), "keeps_observations", False))
+
+
+def _views_groups(layer: VecEnvWrapper) -> bool:
+    return callable(getattr(type(layer), "group_observations", None))
+
+
+def _group_views(env: VecEnv) -> list[VecEnvWrapper]:
+    """The wrappers that change a group's observations, the one nearest the base first."""
+    views, layer = [], env
+    while isinstance(layer, VecEnvWrapper):
+        if not _keeps_observations(layer) and _views_groups(layer):
+            views.insert(0, layer)
+        layer = layer.venv
+    return views
 
 
 class GroupStepper:
@@ -41,6 +61,7 @@ class GroupStepper:
         self._base = env.unwrapped
         self.rows = [self._base.seat_rows(copies) for copies in groups]
         self.num_envs = self._base.num_envs
+        self._views = _group_views(env)
 
     @classmethod
     def of(cls, env: VecEnv) -> GroupStepper | None:
@@ -56,4 +77,6 @@ class GroupStepper:
                 obs, masks = last_obs[rows], self._base.action_masks()[rows]
             else:
                 obs, masks = self._base.receive_copies(copies)
+                for view in self._views:  # as the wrappers' step_wait will return them
+                    obs = view.group_observations(rows, obs)
             self._base.send_copies(copies, act(rows, obs, masks))

@@ -33,6 +33,11 @@ class AppendedObservation(VecEnvWrapper):
     def extra(self) -> np.ndarray:
         raise NotImplementedError
 
+    def group_observations(self, rows: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The observations of ``rows`` (a group of copies just received, stepped part by
+        part: :mod:`sb3_diffrew.pipelining`) as ``step_wait`` will return them."""
+        return np.concatenate([obs, self.extra()[rows]], axis=1, dtype=np.float32)
+
     def reset(self) -> np.ndarray:
         obs = self.venv.reset()
         self.reset_infos = self.venv.reset_infos

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch as th
 from matrix_game import TwoStepVecEnv
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecFrameStack
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos.mappo import MAPPO
@@ -256,24 +258,26 @@ def test_numpy_rollout_step_of_the_central_critic_reads_the_actors_part_only():
     assert th.allclose(values, ref_values, atol=1e-5) and th.allclose(log_prob, ref_log_prob, atol=1e-5)
 
 
-def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores():
+@pytest.mark.parametrize("algo", ["ippo", "mappo"])
+def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores(algo):
     """With four copies in two groups of 16 seats (the policy acts for one while the other
     steps), two rollouts with an update between them, through the reward scaling and CR's
-    centering, are the ones the step-by-step loop collects: the same draws, values,
-    log-probabilities, buffer and time-limit bootstraps, bit for bit."""
+    centering (and MAPPO's appended global state), are the ones the step-by-step loop
+    collects: the same draws, values, log-probabilities, buffer and time-limit bootstraps,
+    bit for bit."""
     from stable_baselines3.common.callbacks import CallbackList
 
     from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
     from sb3_diffrew.pipelining import pipeline_groups
 
-    hp = {**DEFAULTS["ippo"], "episodes_per_update": 8, "batch_size": 64}
+    hp = {**DEFAULTS[algo], "episodes_per_update": 8, "batch_size": 64}
     buffers = []
     for pipelined in (True, False):
-        env = make_algo_env("ippo", hp, HighwayConfig(penetration=0.5, episode_steps=45), "cr",
+        env = make_algo_env(algo, hp, HighwayConfig(penetration=0.5, episode_steps=45), "cr",
                             None, n_envs=4, n_seats=8, env_in_learner=True)
         try:
             assert pipeline_groups(env) == [[1, 2], [3, 0]]  # the workers first, copy 0 here
-            model = build_model("ippo", env, hp, 45, 8, seed=3, device="cpu")
+            model = build_model(algo, env, hp, 45, 8, seed=3, device="cpu")
             model.pipeline_rollouts = pipelined
             base, sends = env.unwrapped, []
 
@@ -326,19 +330,20 @@ def test_a_callback_stopping_a_pipelined_rollout_leaves_no_step_in_flight():
         env.close()
 
 
-def test_rollouts_pipeline_only_through_wrappers_that_keep_the_observations():
-    """The central critic appends the global state to the observations: its rollouts go step
-    by step; reward-only wrappers (return scaling, CR's centering) let them pipeline; one copy
-    has nothing to pipeline with."""
+def test_rollouts_pipeline_only_through_wrappers_that_keep_or_view_the_observations():
+    """Reward-only wrappers (return scaling, CR's centering) and the central critic's appended
+    global state (it gives a group's observations) let rollouts pipeline; a wrapper that does
+    neither makes them go step by step; one copy has nothing to pipeline with."""
     from sb3_diffrew.algos import DEFAULTS, make_algo_env
     from sb3_diffrew.pipelining import pipeline_groups
 
     cfg = HighwayConfig(penetration=0.5, episode_steps=15)
-    for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", False), ("ippo", 2, "cr", True),
+    for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", True), ("ippo", 2, "cr", True),
                                             ("ippo", 1, "dr", False)):
         env = make_algo_env(algo, DEFAULTS[algo], cfg, reward, None, n_envs=n_envs, n_seats=4,
                             env_in_learner=True)
         try:
             assert (pipeline_groups(env) is not None) == pipelined, (algo, n_envs, reward)
+            assert pipeline_groups(VecFrameStack(env, 2)) is None  # stacks observations
         finally:
             env.close()
