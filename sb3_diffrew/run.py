@@ -64,7 +64,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
 
         check_decision_interval(cfg.decision_interval, cfg.scenario)
         check_seat_order(cfg.seat_order)
-        check_horizon(cfg.horizon, cfg.algo, cfg.vec_env)
+        check_run_horizon(cfg.horizon, cfg.algo, cfg.vec_env)
         if cfg.vec_env == "supersuit" and cfg.n_seats != cfg.scenario.n_slots:
             raise ValueError(f"n_seats={cfg.n_seats!r} with vec_env supersuit: its rows are the env's "
                              f"{cfg.scenario.n_slots} slots (n_seats must be env.n_slots)")
@@ -78,7 +78,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
             raise ValueError(f"{where}: {name}={value!r} must be an integer >= 1")
 
 
-def check_horizon(horizon: str, algo: str, vec_env: str = "seats") -> None:
+def check_run_horizon(horizon: str, algo: str, vec_env: str = "seats") -> None:
     """A horizon the algorithm and VecEnv can learn (``RunConfig.horizon``); ValueError if not."""
     from .seats import check_horizon as check
 

@@ -41,8 +41,8 @@ from sb3_diffrew.rewards.wrappers import RewardError
 from sb3_diffrew.run import (
     RunConfig,
     check_collision_bound,
-    check_horizon,
     check_no_symlinks,
+    check_run_horizon,
     check_run_name,
     check_seed,
     config_text,
@@ -278,7 +278,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
         raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not to "
                          "--vec-env supersuit's rows: leave them at their defaults, or use --vec-env seats")
     horizon = args.horizon or ("vehicle" if args.vec_env == "supersuit" else "team")
-    check_horizon(horizon, args.algo, args.vec_env)
+    check_run_horizon(horizon, args.algo, args.vec_env)
     bound = args.best_collision_bound
     bound = None if bound is None or bound < 0 else float(bound)
     check_collision_bound(bound)
