@@ -100,6 +100,30 @@ def test_report_of_a_sweep_with_no_evaluation_yet_lists_every_cell_as_missing(ti
     assert len(pd.read_csv(tmp_path / "report" / "missing.csv")) == 4
 
 
+def test_finished_cells_record_their_cost_and_the_dry_run_prices_the_grid_from_it(tiny_sweep):
+    """Each finished cell keeps its training and evaluation seconds; ``--dry-run`` turns them
+    into minutes per cell and hours for the grid at its budget and at the paper's 50,000."""
+    import json
+
+    for run in (tiny_sweep / "runs").iterdir():
+        done = json.loads((run / DONE_FILE).read_text())
+        assert done["train_s"] > 0 and done["evaluate_s"] > 0, run.name
+    out = run_sweep([*TINY, "--name", "tiny", "--dry-run"], tiny_sweep.parent, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "measured per cell" in out.stdout and "ippo" in out.stdout.split("measured per cell")[1]
+    assert "at 50000 episodes" in out.stdout and "64-core node" in out.stdout
+    assert "the 0 cells not done: 0.0 h" in out.stdout
+
+
+def test_training_seconds_add_the_sessions_of_a_resumed_run(tmp_path):
+    """A resumed run's ``time_s`` starts again at 0: its cost is the sum of its sessions."""
+    from sb3_diffrew.sweep.cells import training_seconds
+
+    (tmp_path / "progress.csv").write_text("episode,time_s\n1,10.0\n2,20.0\n3,5.0\n4,12.5\n")
+    assert training_seconds(tmp_path) == 32.5
+    assert training_seconds(tmp_path / "none") is None
+
+
 def test_running_a_finished_sweep_again_trains_nothing(tiny_sweep):
     before = logs(tiny_sweep)
     again = run_sweep([*TINY, "--name", "tiny"], tiny_sweep.parent, timeout=60)

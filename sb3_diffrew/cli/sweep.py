@@ -28,7 +28,19 @@ from rich.table import Table
 from sb3_diffrew.cli import train
 from sb3_diffrew.profiles import PROFILE_NAMES
 from sb3_diffrew.run import SAFE_NAME
-from sb3_diffrew.sweep import SweepError, SweepSpec, cell_status, check_fits, record_spec, sweep_dir
+from sb3_diffrew.sweep import (
+    SweepError,
+    SweepSpec,
+    cell_minutes,
+    cell_status,
+    check_fits,
+    measured_costs,
+    record_spec,
+    sweep_dir,
+)
+
+PAPER_EPISODES = 50_000  # the paper's budget per run (Table 2)
+PAPER_NODE_CPUS = 64  # the cluster node --dry-run prices the grid on
 
 PAPER_GRID = {"algos": ["qmix", "madqn", "mappo"], "rewards": ["gr", "cr", "dr"],
               "penetrations": [0.25, 0.5, 0.75, 1.0], "seeds": [0, 1, 2]}
@@ -134,6 +146,40 @@ def print_plan(spec: SweepSpec, folder: Path, cpus_per_run: float, cpus: float,
     print(f"{counts}; each run: {spec.n_envs} env copies, {cpus_per_run:g} CPUs reserved; "
           f"{cpus:g} CPUs -> up to {at_once} runs at once; evaluation {spec.eval_trials} x "
           f"{spec.eval_episodes} episodes per run")
+    print_costs(spec, folder, cpus_per_run, at_once)
+
+
+def print_costs(spec: SweepSpec, folder: Path, cpus_per_run: float, at_once: int) -> None:
+    """The finished cells' measured minutes, and what the rest and the paper's budget take."""
+    costs = measured_costs(folder, spec)
+    if not costs:
+        print("cost: no cell has finished yet, so nothing is measured")
+        return
+    table = Table(title="measured per cell (finished cells; medians over rewards and seeds)")
+    for col in ("algo", "penetration", "cells", f"train min ({spec.episodes} ep)", "evaluate min"):
+        table.add_column(col)
+    for cost in sorted(costs.values(), key=lambda c: (c.algo, c.penetration)):
+        table.add_row(cost.algo, f"{cost.penetration:g}", str(cost.cells),
+                      f"{cost.train_s_per_episode * spec.episodes / 60:.1f}",
+                      "?" if cost.evaluate_s is None else f"{cost.evaluate_s / 60:.1f}")
+    Console(width=120).print(table)
+    unmeasured = sorted({c.algo for c in spec.cells() if cell_minutes(costs, c, 1) is None})
+    todo = [c for c in spec.cells() if cell_status(folder, spec, c)[0] != "done"]
+    node = max(1, int(PAPER_NODE_CPUS // cpus_per_run))
+
+    def hours(cells, episodes: int, runs_at_once: int) -> str:
+        minutes = sum(cell_minutes(costs, c, episodes) or 0.0 for c in cells)
+        return f"{minutes / runs_at_once / 60:.1f} h"
+
+    print(f"cost at this machine's per-run speed ({cpus_per_run:g} CPUs a run), training by "
+          f"episodes, the nearest measured penetration standing in for the others:")
+    print(f"  the {len(todo)} cells not done: {hours(todo, spec.episodes, at_once)} here ({at_once} at once)")
+    for episodes in sorted({spec.episodes, PAPER_EPISODES}):
+        here, there = hours(spec.cells(), episodes, at_once), hours(spec.cells(), episodes, node)
+        print(f"  all {len(spec.cells())} cells at {episodes} episodes: {here} here, {there} on one "
+              f"{PAPER_NODE_CPUS}-core node ({node} at once)")
+    if unmeasured:
+        print(f"  (without {', '.join(unmeasured)}: no cell of it has finished)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,14 +22,18 @@ from .cells import (
     DONE_FILE,
     SPEC_FILE,
     Cell,
+    CellCost,
     SweepError,
     SweepSpec,
+    cell_minutes,
     cell_status,
+    measured_costs,
     record_failures,
     record_spec,
     sweep_dir,
 )
 from .tune import check_fits, run_sweep
 
-__all__ = ["DONE_FILE", "SPEC_FILE", "Cell", "SweepError", "SweepSpec", "cell_status", "check_fits",
+__all__ = ["DONE_FILE", "SPEC_FILE", "Cell", "CellCost", "SweepError", "SweepSpec", "cell_minutes",
+           "cell_status", "check_fits", "measured_costs",
            "record_failures", "record_spec", "run_sweep", "sweep_dir"]

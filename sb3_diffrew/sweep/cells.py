@@ -6,6 +6,7 @@ import csv
 import dataclasses
 import json
 import os
+import statistics
 import sys
 import time
 from dataclasses import dataclass
@@ -190,6 +191,25 @@ def evaluate_command(spec: SweepSpec, run: Path) -> list[str]:
             "--episodes", str(spec.eval_episodes), "--no-reference", "--no-progress"]
 
 
+def training_seconds(run: Path) -> float | None:
+    """Seconds the run trained for, from its ``progress.csv`` (each session's ``time_s`` starts
+    at 0, so a resumed run's sessions are added); None without one."""
+    path = run / "progress.csv"
+    if not path.exists():
+        return None
+    total = last = 0.0
+    try:
+        with open(path, errors="replace") as fh:
+            for row in csv.DictReader(fh):
+                now = float(row["time_s"])
+                if now < last:  # a resumed session started its clock again
+                    total += last
+                last = now
+    except (ValueError, KeyError, TypeError, csv.Error):
+        return None
+    return total + last
+
+
 def progress_metrics(run: Path) -> dict[str, float]:
     """Episodes so far, and the success rate and team return of the last episodes."""
     path = run / "progress.csv"
@@ -211,8 +231,9 @@ def progress_metrics(run: Path) -> dict[str, float]:
         return {"episodes": trained_episodes(run)}
 
 
-def finish_cell(spec: SweepSpec, run: Path) -> dict[str, float]:
-    """Write ``cell_done.json`` (atomically) from the run's evaluation; its metrics."""
+def finish_cell(spec: SweepSpec, run: Path, evaluate_s: float | None = None) -> dict[str, float]:
+    """Write ``cell_done.json`` (atomically) from the run's evaluation, with the seconds the
+    cell took to train and evaluate (its cost, for ``sweep.py --dry-run``); its metrics."""
     # the tables of the sweep's protocol (evaluate.py's seed 1000), wherever another protocol's are
     folder = protocol_dir(own_eval_dir(run, load_config(run)), spec.eval_trials, spec.eval_episodes, 1000)
     with open(folder / "metrics.csv") as fh:
@@ -223,11 +244,63 @@ def finish_cell(spec: SweepSpec, run: Path) -> dict[str, float]:
                "eval_return": float(row["return_mean"])}
     done = {"episodes": metrics["episodes"], "eval_trials": spec.eval_trials,
             "eval_episodes": spec.eval_episodes, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "metrics": metrics}
+            "train_s": training_seconds(run), "evaluate_s": evaluate_s, "metrics": metrics}
     tmp = run / f"{DONE_FILE}.tmp"
     tmp.write_text(json.dumps(done, indent=1))
     tmp.replace(run / DONE_FILE)
     return metrics
+
+
+def cell_seconds(run: Path) -> tuple[float | None, float | None]:
+    """(training, evaluation) seconds of a finished cell, from its ``cell_done.json`` (cells
+    finished before it recorded them: training from ``progress.csv``, evaluation unknown)."""
+    try:
+        done = json.loads((run / DONE_FILE).read_text())
+    except (OSError, ValueError):
+        return training_seconds(run), None
+    train = done.get("train_s")
+    evaluate = done.get("evaluate_s")
+    return (float(train) if isinstance(train, (int, float)) else training_seconds(run),
+            float(evaluate) if isinstance(evaluate, (int, float)) else None)
+
+
+@dataclass(frozen=True)
+class CellCost:
+    """What the finished cells of one algorithm at one penetration took, per cell (medians)."""
+    algo: str
+    penetration: float
+    cells: int
+    train_s_per_episode: float
+    evaluate_s: float | None
+
+
+def measured_costs(folder: Path, spec: SweepSpec) -> dict[tuple[str, float], CellCost]:
+    """The finished cells' costs by (algorithm, penetration); rewards and seeds pooled."""
+    samples: dict[tuple[str, float], list[tuple[float, float | None]]] = {}
+    for cell in spec.cells():
+        run = cell_dir(folder, cell)
+        episodes = trained_episodes(run)
+        if not is_done(run, spec) or episodes <= 0:
+            continue
+        train, evaluate = cell_seconds(run)
+        if train is not None:
+            samples.setdefault((cell.algo, cell.penetration), []).append((train / episodes, evaluate))
+    costs = {}
+    for key, rows in samples.items():
+        evaluations = [e for _, e in rows if e is not None]
+        costs[key] = CellCost(key[0], key[1], len(rows), statistics.median(r for r, _ in rows),
+                              statistics.median(evaluations) if evaluations else None)
+    return costs
+
+
+def cell_minutes(costs: dict[tuple[str, float], CellCost], cell: Cell, episodes: int) -> float | None:
+    """A cell's estimated minutes at ``episodes``: its algorithm's at its penetration, else at
+    the nearest measured penetration; None where no cell of its algorithm finished."""
+    same = [c for (algo, _), c in costs.items() if algo == cell.algo]
+    if not same:
+        return None
+    cost = min(same, key=lambda c: abs(c.penetration - cell.penetration))
+    return (cost.train_s_per_episode * episodes + (cost.evaluate_s or 0.0)) / 60
 
 
 def record_failures(folder: Path, failures: list[tuple[str, str]]) -> None:

@@ -51,10 +51,12 @@ def cell_trainable():
             self.log_path = self.folder / "logs" / f"{self.cell.name}.log"
             self.child: LoggedProcess | None = None
             self.phase = "done" if is_done(self.run, self.spec) else "train"
+            self.started = time.monotonic()  # the running phase's start
 
         def _start(self, cmd: list[str]) -> None:
             import ray
 
+            self.started = time.monotonic()
             self.child = LoggedProcess(cmd, self.log_path, cwd=self.workdir)
             self.child.log.write(f"# on host {socket.gethostname()}, Ray node "
                                  f"{ray.get_runtime_context().get_node_id()}\n")
@@ -80,7 +82,7 @@ def cell_trainable():
                 self.phase = "evaluate"
                 return {**progress_metrics(self.run), "phase": "train"}
             self.phase = "done"
-            return {**finish_cell(self.spec, self.run), "done": True}
+            return {**finish_cell(self.spec, self.run, time.monotonic() - self.started), "done": True}
 
         # The cell's state lives in its run folder (checkpoints, cell_done.json), not in Tune:
         # a retried trial reads it back in setup().
