@@ -19,6 +19,7 @@ from envs.highway.profiles import profile_env
 
 from .algos import default_hyperparams, load_model_file, make_algo_env
 from .common.safe_files import write_inside
+from .common.threads import torch_threads
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
 from .run import (
@@ -174,9 +175,21 @@ def table_row(label: dict[str, Any], env_cfg: HighwayConfig, trials: int, episod
 def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 1000,
                  env_overrides: dict[str, Any] | None = None, recordings: Sequence[Path] = (),
                  gui: bool = False, show_progress: bool = True,
-                 deterministic: bool = True, profile: str | None = None) -> dict[str, Any]:
+                 deterministic: bool = True, profile: str | None = None,
+                 num_threads: int | None = 1) -> dict[str, Any]:
     """Evaluate one run; returns its table row (means and stds over trials). ``profile``:
-    evaluate in that profile's scenario (at the run's penetration) instead of the run's own."""
+    evaluate in that profile's scenario (at the run's penetration) instead of the run's own.
+    ``num_threads``: torch intra-op threads while it evaluates (None: as they are). One copy's
+    forward passes are small: a second thread only waits for a busy core (25x slower measured
+    beside other work on 2 cores)."""
+    with torch_threads(num_threads):
+        return _evaluate_run(target, trials, episodes, seed, env_overrides, recordings, gui,
+                             show_progress, deterministic, profile)
+
+
+def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
+                  env_overrides: dict[str, Any] | None, recordings: Sequence[Path], gui: bool,
+                  show_progress: bool, deterministic: bool, profile: str | None) -> dict[str, Any]:
     run_dir, path = resolve_checkpoint(target)
     check_no_symlinks(run_dir)  # its eval/ is written: never through a planted link
     cfg = load_config(run_dir)

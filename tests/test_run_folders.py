@@ -404,3 +404,28 @@ def test_an_evaluation_table_names_the_runs_setting_short_and_says_what_it_chang
     assert label.startswith("paper + ") and "decision_interval=5" in label
     text = (own_eval_dir(run, cfg) / "metrics.md").read_text()
     assert f"| {setting_id(label)} " in text and f"- {setting_id(label)}: {label}" in text
+
+
+def test_a_library_evaluation_acts_on_one_torch_thread_and_gives_the_count_back(tmp_path, monkeypatch):
+    """``evaluate_run`` called as a library (kept_runs, learning curves) evaluates on one torch
+    thread, as evaluate.py does, whatever the caller set (two threads on a busy 2-core machine
+    wait for each other at every small forward pass), and leaves the caller's count as it was."""
+    import torch as th
+
+    from sb3_diffrew import evaluation
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    seen, inner = [], evaluation.run_trials
+
+    def counted(*args, **kwargs):
+        seen.append(th.get_num_threads())
+        return inner(*args, **kwargs)
+
+    monkeypatch.setattr(evaluation, "run_trials", counted)
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        evaluation.evaluate_run(run, trials=1, episodes=1, show_progress=False)
+        assert seen == [1] and th.get_num_threads() == 2
+    finally:
+        th.set_num_threads(before)

@@ -186,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(evaluate_run(model, args.trials, args.episodes, args.seed, overrides,
                                          recordings, args.gui, show,
                                          deterministic=not args.stochastic,
-                                         profile=args.profile))
+                                         profile=args.profile, num_threads=args.num_threads))
             cfg = load_config(find_run_dir(target))
             env_cfg = cfg.scenario if args.profile is None else \
                 profile_env(args.profile, penetration=cfg.scenario.penetration)
