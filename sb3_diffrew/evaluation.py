@@ -180,8 +180,8 @@ def evaluate_run(target: Path, trials: int = 3, episodes: int = 20, seed: int = 
     """Evaluate one run; returns its table row (means and stds over trials). ``profile``:
     evaluate in that profile's scenario (at the run's penetration) instead of the run's own.
     ``num_threads``: torch intra-op threads while it evaluates (None: as they are). One copy's
-    forward passes are small: a second thread only waits for a busy core (25x slower measured
-    beside other work on 2 cores)."""
+    forward passes are small: a second thread only waits for a busy core
+    (``benchmarks/eval_threads.py``)."""
     with torch_threads(num_threads):
         return _evaluate_run(target, trials, episodes, seed, env_overrides, recordings, gui,
                              show_progress, deterministic, profile)
