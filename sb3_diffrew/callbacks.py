@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from tqdm import tqdm
 
 from .centering import VecRewardCentering
+from .common.safe_files import write_inside
 from .metrics import METRIC_NAMES
 from .persistence import REPLAY_FILE, save_model, save_replay
 from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
@@ -182,11 +182,7 @@ class EpisodeLogger(BaseCallback):
             _write_csv(path, self._csv_fields, old)
         line = io.StringIO()
         csv.DictWriter(line, self._csv_fields, extrasaction="ignore").writerow(row)
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NOFOLLOW)
-        try:
-            os.write(fd, line.getvalue().encode())
-        finally:
-            os.close(fd)
+        write_inside(self.run_dir, path.name, line.getvalue(), append=True)  # one write call
 
     def _on_training_end(self) -> None:
         if self.bar is None:  # already closed (normal end, then the trainer's finally)
@@ -204,14 +200,12 @@ def _csv_header(path: Path) -> list[str] | None:
 
 
 def _write_csv(path: Path, fields: list[str], rows: list[dict[str, Any]]) -> None:
-    """The whole file through a temporary one (never through a link), then renamed."""
-    tmp = path.with_suffix(".csv.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
-    with os.fdopen(fd, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fields, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(tmp, path)
+    """The whole file, written inside its folder at that moment (``write_inside``)."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fields, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    write_inside(path.parent, path.name, text.getvalue())
 
 
 class CheckpointSaver(BaseCallback):
@@ -326,8 +320,6 @@ class GreedyEvaluator(BaseCallback):
 
     def _log(self, episodes: int, metrics: dict[str, float], mean_return: float) -> None:
         """One row per evaluation (rows past a resumed checkpoint are trimmed like progress.csv)."""
-        from .common.safe_files import write_inside
-
         values = {**metrics, "episodes": episodes, "team_return": mean_return}
         head = "" if (self.run_dir / EVAL_LOG).exists() else ",".join(EVAL_FIELDS) + "\n"
         write_inside(self.run_dir, EVAL_LOG, head + ",".join(str(values[k]) for k in EVAL_FIELDS) + "\n",

@@ -13,15 +13,17 @@ A legacy ``.zip`` (made before this format) is refused with a message, never ope
 
 from __future__ import annotations
 
+import io
 import json
-import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch as th
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
+
+from .common.safe_files import write_inside
 
 FORMAT = "sb3-diffrew-model-v1"
 MODEL_SUFFIX = ".safetensors"
@@ -35,11 +37,10 @@ class UnsafeOrUnreadableModel(ValueError):
 
 
 def atomic_save_file(tensors: dict[str, th.Tensor], path: Path, metadata: dict[str, str]) -> None:
-    """safetensors ``save_file`` through a temporary file, so a kill never leaves half a file."""
+    """A safetensors file written inside its folder at that moment (``write_inside``: a new
+    file renamed over the name, never through a link; a kill never leaves half a file)."""
     path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    save_file(tensors, str(tmp), metadata=metadata)
-    os.replace(tmp, path)
+    write_inside(path.parent, path.name, save(tensors, metadata=metadata))
 
 
 def optimizer_tensors(optimizer: th.optim.Optimizer, prefix: str) -> tuple[dict[str, th.Tensor], str]:
@@ -142,10 +143,10 @@ def read_counters(meta: dict[str, str], path: Path) -> dict[str, int | float]:
 
 def save_replay(buffer, path: Path) -> None:
     """A replay buffer (MADQN's transitions, QMIX's episodes) as ``.npz`` arrays of its
-    ``state_dict()`` (no pickle), through a temporary file."""
-    tmp = Path(path).with_name(Path(path).stem + ".tmp.npz")
-    np.savez(tmp, **buffer.state_dict())
-    os.replace(tmp, path)
+    ``state_dict()`` (no pickle), written as :func:`atomic_save_file` writes."""
+    data = io.BytesIO()
+    np.savez(data, **buffer.state_dict())
+    write_inside(Path(path).parent, Path(path).name, data.getvalue())
 
 
 def load_replay(buffer, path: Path) -> None:

@@ -278,7 +278,9 @@ def config_text(cfg: RunConfig) -> str:
 
 
 def save_config(run_dir: Path, cfg: RunConfig) -> None:
-    (run_dir / CONFIG_FILE).write_text(config_text(cfg))
+    from .common.safe_files import write_inside
+
+    write_inside(run_dir, CONFIG_FILE, config_text(cfg))
 
 
 def load_config(run_dir: Path) -> RunConfig:

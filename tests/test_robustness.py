@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -526,3 +527,45 @@ def test_the_report_into_a_place_it_cannot_write_exits_2_with_a_message(tmp_path
         report_main([str(tmp_path / "runs"), "--out", str(out)])
     assert stop.value.code == 2 and "cannot write the report" in capsys.readouterr().err
     assert out.read_text() == "a file, not a folder\n"
+
+
+def test_links_planted_while_training_are_replaced_or_refused_never_written_through(tmp_path, monkeypatch,
+                                                                                      capsys):
+    """Links planted after the start check, while training runs: the final model's name and
+    ``progress.csv`` made links to a file outside are replaced (the file outside untouched);
+    the checkpoints folder made a link to a folder outside is refused (nothing lands there)."""
+    from sb3_diffrew.algos.mappo import MAPPO
+
+    victim, outside = tmp_path / "victim.txt", tmp_path / "outside"
+    victim.write_text("precious\n")
+    outside.mkdir()
+    run = tmp_path / "runs" / "planted"
+    real = MAPPO.learn
+
+    def plant_then_learn(self, *args, **kwargs):
+        for name in ("final.safetensors", "final.json", "progress.csv"):
+            (run / name).unlink(missing_ok=True)
+            (run / name).symlink_to(victim)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(MAPPO, "learn", plant_then_learn)
+    argv = ["--algo", "ippo", "--episodes", "2", "--run-dir", str(tmp_path / "runs"), "--run-name", "planted",
+            "--checkpoint-every", "0", "--eval-every", "0", *TINY, "--set", "episodes_per_update=1",
+            "--set", "batch_size=64"]
+    assert train.main(argv) == 0
+    assert victim.read_text() == "precious\n"
+    for name in ("final.safetensors", "final.json", "progress.csv"):
+        assert not (run / name).is_symlink() and (run / name).stat().st_size > 0, name
+
+    def link_checkpoints_then_learn(self, *args, **kwargs):
+        shutil.rmtree(run / "checkpoints", ignore_errors=True)
+        (run / "checkpoints").symlink_to(outside, target_is_directory=True)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(MAPPO, "learn", link_checkpoints_then_learn)
+    argv = [*argv[:7], "planted2", *argv[8:]]
+    argv[argv.index("--checkpoint-every") + 1] = "1"
+    run = tmp_path / "runs" / "planted2"
+    assert train.main(argv) == 2
+    assert "refusing to write through it" in capsys.readouterr().err
+    assert list(outside.iterdir()) == []

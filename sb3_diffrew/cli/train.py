@@ -33,7 +33,7 @@ from sb3_diffrew.algos import (
     default_hyperparams,
     resolved_schedule,
 )
-from sb3_diffrew.common.safe_files import load_yaml_file, load_yaml_text
+from sb3_diffrew.common.safe_files import UnsafeWrite, load_yaml_file, load_yaml_text
 from sb3_diffrew.profiles import PROFILE_NAMES, RUN_PROFILES, profile_settings
 from sb3_diffrew.resources import Resources
 from sb3_diffrew.rewards import REWARDS, RewardConfig, check_reward
@@ -390,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
                       save_replay=args.save_replay, resources=resources)
     except KeyboardInterrupt:
         return 130
-    except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError, TrainingDiverged) as err:
+    except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError, TrainingDiverged, UnsafeWrite) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     finally:

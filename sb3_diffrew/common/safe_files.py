@@ -8,6 +8,7 @@ hold gigabytes). Both are refused here with a ValueError naming the file.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import stat
@@ -81,11 +82,20 @@ def load_yaml_file(path: Path) -> Any:
         raise ValueError(f"{path} is not valid YAML here: {err}") from None
 
 
+class UnsafeWrite(OSError):
+    """A write refused because a link or a non-folder stands where it would go."""
+
+
 def _open_dir(root: Path, parts: tuple[str, ...]) -> int:
     """A descriptor of ``root/parts...``, each component opened without following a link
-    (made where missing); OSError naming it if one is a link or not a folder."""
+    (made where missing); :class:`UnsafeWrite` naming it if one is a link or not a folder."""
     flags = os.O_RDONLY | getattr(os, "O_DIRECTORY", 0) | getattr(os, "O_NOFOLLOW", 0)
-    fd = os.open(root, flags)
+    try:
+        fd = os.open(root, flags)
+    except OSError:
+        if Path(root).is_symlink() or (Path(root).exists() and not Path(root).is_dir()):
+            raise UnsafeWrite(f"{root} is a link or not a folder: refusing to write through it") from None
+        raise
     try:
         for part in parts:
             try:
@@ -95,8 +105,8 @@ def _open_dir(root: Path, parts: tuple[str, ...]) -> int:
             try:
                 child = os.open(part, flags, dir_fd=fd)
             except OSError as err:
-                raise OSError(f"{Path(root, *parts)}: {part} is a link or not a folder ({err.strerror}): "
-                              "refusing to write through it") from None
+                raise UnsafeWrite(f"{Path(root, *parts)}: {part} is a link or not a folder ({err.strerror}): "
+                                  "refusing to write through it") from None
             os.close(fd)
             fd = child
         return fd
@@ -123,13 +133,18 @@ def write_inside(root: Path, relative: str | Path, data: str | bytes, append: bo
     name = rel.name
     try:
         if append:
-            out = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0), 0o644,
-                          dir_fd=fd)
+            try:
+                out = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0),
+                              0o644, dir_fd=fd)
+            except OSError as err:
+                if err.errno != errno.ELOOP:
+                    raise
+                raise UnsafeWrite(f"{Path(root, rel)} is a link: refusing to append through it") from None
             try:
                 info = os.fstat(out)
                 if not stat.S_ISREG(info.st_mode) or info.st_nlink > 1:
-                    raise OSError(f"{Path(root, rel)} is not a regular file with one name: refusing to "
-                                  "append to it")
+                    raise UnsafeWrite(f"{Path(root, rel)} is not a regular file with one name: refusing "
+                                      "to append to it")
                 _write_all(out, payload)
             finally:
                 os.close(out)
