@@ -61,6 +61,17 @@ def test_the_main_jobs_recipe_resolves_to_the_flags_it_stands_for(capsys):
     assert recipe["schedule"]["entropy"] == "0.05 -> 0 over 5000 episodes"
 
 
+def test_the_bundled_driver_config_is_the_clones_and_resolves_by_name(capsys, tmp_path, monkeypatch):
+    """``--config driver`` (an installed package, any folder) reads the packaged copy of the
+    README's ``configs/driver.yaml``: the same bytes, the same resolved run."""
+    from sb3_diffrew.configs import bundled_config
+
+    assert bundled_config("driver").read_bytes() == (ROOT / "configs" / "driver.yaml").read_bytes()
+    by_path = _printed_config(capsys, ["--config", str(ROOT / "configs" / "driver.yaml")])
+    monkeypatch.chdir(tmp_path)  # no configs/ folder here
+    assert _printed_config(capsys, ["--config", "driver"]) == by_path
+
+
 @pytest.mark.parametrize("text, message", [
     ("algo: ippo\nwarp: 9\n", "unknown keys ['warp']"),
     ("seed: three\n", "seed='three' must be int"),

@@ -34,6 +34,7 @@ from sb3_diffrew.algos import (
     resolved_schedule,
 )
 from sb3_diffrew.common.safe_files import UnsafeWrite, load_yaml_file, load_yaml_text
+from sb3_diffrew.configs import BUNDLED, bundled_config
 from sb3_diffrew.profiles import PROFILE_NAMES, RUN_PROFILES, profile_settings
 from sb3_diffrew.resources import Resources
 from sb3_diffrew.rewards import REWARDS, RewardConfig, check_reward
@@ -148,7 +149,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.add_argument("--config", type=Path, default=None, metavar="YAML",
                    help="start from this file's settings (the keys of a run's config.yaml; "
-                        "flags and --set override it)")
+                        f"flags and --set override it), or a bundled one by name: {', '.join(BUNDLED)}")
     p.add_argument("--print-config", action="store_true",
                    help="print the resolved configuration (config.yaml) and exit; nothing is written")
     return p.parse_args(argv), p
@@ -188,9 +189,12 @@ FILE_IGNORED = ("schedule",)  # recomputed from the rest
 
 
 def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, Any]:
-    """A --config file's settings, checked for keys and types; ValueError naming what is wrong."""
+    """A --config file's settings, checked for keys and types; ValueError naming what is wrong.
+    A name that is no file here but a bundled config's (``driver``) reads the bundled one."""
+    if not path.exists() and bundled_config(str(path)) is not None:
+        path = bundled_config(str(path))
     if not path.exists():
-        raise ValueError(f"--config {path}: no such file")
+        raise ValueError(f"--config {path}: no such file (bundled configs by name: {', '.join(BUNDLED)})")
     try:
         values = load_yaml_file(path)
     except ValueError as err:
