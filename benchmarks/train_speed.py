@@ -115,7 +115,7 @@ def main() -> None:
                 print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final "
                       f"save) {startup:.1f} s")
                 if base_root is not None:
-                    base, _ = train_rate(args.baseline_algo or algo, args.episodes, [],
+                    base, _ = train_rate(args.baseline_algo or algo, args.episodes, extra,
                                          Path(tmp) / "base_runs", base_root)
                     print(f"# {algo}: baseline {args.baseline_ref} train_env_steps_per_s={base:.0f} "
                           f"speedup={train / base:.2f}")

@@ -34,6 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from envs.highway.config import HighwayConfig  # noqa: E402
 from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.madqn import MADQN  # noqa: E402
 from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
@@ -144,6 +145,26 @@ def main() -> None:
               f"calls={calls[label]}")
     print(f"learn_wall_s={learn_cpu['wall']:.2f} learner_cpu_s={learn_cpu['cpu']:.2f} "
           f"learner_busy_share={learn_cpu['cpu'] / learn_cpu['wall']:.2f}")
+    print(summary_line(args.algo, extra, seconds, learn_cpu, args.episodes))
+
+
+def summary_line(algo: str, extra: list[str], seconds: Counter, learn: dict[str, float],
+                 episodes: int) -> str:
+    """One line: the learner's wall time by piece, as shares of ``learn`` (``benchmarks/breakdown.py``).
+    ``own_step``: the copy stepping in the learner; ``wait``: waiting for the workers' copies;
+    ``rest``: the learner's own bookkeeping (storing, callbacks, wrappers, messages)."""
+    def flag(name: str, default: str) -> str:
+        return extra[extra.index(name) + 1] if name in extra else default
+
+    wall = learn["wall"]
+    own = seconds["local_copy_step"]
+    wait = seconds["step_wait"] + seconds["receive_copies"] + seconds["send_copies"] - own
+    pieces = {"own_step": own, "wait": max(wait, 0.0), "act": seconds["act"], "update": seconds["update"]}
+    pieces["rest"] = max(wall - sum(pieces.values()), 0.0)
+    steps = episodes * HighwayConfig().episode_steps  # every copy's env steps
+    shares = " ".join(f"{k}_share={v / wall:.2f}" for k, v in pieces.items())
+    return (f"algo={algo} penetration={flag('--penetration', '0.5')} reward={flag('--reward', 'dr')} "
+            f"env_steps_per_s={steps / wall:.0f} {shares} learner_busy_share={learn['cpu'] / wall:.2f}")
 
 
 if __name__ == "__main__":
