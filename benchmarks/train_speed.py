@@ -16,6 +16,10 @@ printed). Last line per algorithm:
 --vec-env supersuit``, IPPO and MADQN) right after ours and prints
 ``algo=<a> supersuit_env_steps_per_s=<n> seats_over_supersuit=<n>``.
 
+``--repeats N`` runs each N times, this code and the baseline in turn (which one first
+alternating, so a drift in the machine's speed falls on both alike), and gives the medians and
+the median, lowest and highest of the paired speedups.
+
 ``--baseline-ref REF`` also times that commit's ``train.py`` (a temporary git worktree,
 the same Python environment; a commit from before the seats needs ``pip install
 supersuit==3.11.0``) and prints the speedup; code from before ``time_s`` was logged is
@@ -27,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -60,6 +65,25 @@ def train_rate(algo: str, episodes: int, extra: list[str], run_dir: Path,
     return steps / seconds, wall - float(last["time_s"])
 
 
+def paired_rates(algo: str, args, extra: list[str], tmp: Path,
+                 base_root: Path | None) -> tuple[list[float], list[float]]:
+    """``args.repeats`` rates of this code and of the baseline, run in turn with which one goes
+    first alternating, so a drift in the machine's speed falls on both alike."""
+    rates: list[float] = []
+    base_rates: list[float] = []
+    for r in range(args.repeats):
+        turns = [(rates, algo, ROOT)]
+        if base_root is not None:
+            turns.append((base_rates, args.baseline_algo or algo, base_root))
+        for into, name, root in turns[:: 1 if r % 2 == 0 else -1]:
+            folder = tmp / f"runs_{len(into)}_{root.name}"
+            rate, startup = train_rate(name, args.episodes, extra, folder, root)
+            into.append(rate)
+            print(f"# {algo}: {'this' if root == ROOT else 'baseline'} {rate:.0f} env steps/s "
+                  f"(start-up and teardown: imports, workers, SUMO warm-up, final save {startup:.1f} s)")
+    return rates, base_rates
+
+
 class _Results:
     """Result lines printed, and with ``--out`` also written after the command that made them."""
 
@@ -84,6 +108,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=80)
     parser.add_argument("--env-steps", type=int, default=10000, help="steps of the env-alone loop")
     parser.add_argument("--penetration", type=float, default=0.5)
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs of each (this code and the baseline in turn); the median is given")
     parser.add_argument("--baseline-ref", default=None, metavar="GIT_REF",
                         help="also time train.py of this commit (a temporary git worktree, same "
                              "Python environment) in the same command, and print the speedup")
@@ -108,19 +134,19 @@ def main() -> None:
         try:
             for algo in args.algos:
                 before = env_loop(cfg, args.env_steps, seed=0)
-                train, startup = train_rate(algo, args.episodes, extra, Path(tmp) / "runs")
+                rates, base_rates = paired_rates(algo, args, extra, Path(tmp), base_root)
                 after = env_loop(cfg, args.env_steps, seed=0)
                 env_only = (before + after) / 2
+                train = statistics.median(rates)
                 print(f"# {algo}: env alone {before:.0f} before and {after:.0f} after training")
-                print(f"# {algo}: start-up and teardown (imports, workers, SUMO warm-up, final "
-                      f"save) {startup:.1f} s")
                 if base_root is not None:
-                    base, _ = train_rate(args.baseline_algo or algo, args.episodes, extra,
-                                         Path(tmp) / "base_runs", base_root)
-                    print(f"# {algo}: baseline {args.baseline_ref} train_env_steps_per_s={base:.0f} "
-                          f"speedup={train / base:.2f}")
+                    ratios = [a / b for a, b in zip(rates, base_rates)]
+                    base = statistics.median(base_rates)
+                    spread = (f" speedup_min={min(ratios):.2f} speedup_max={max(ratios):.2f}"
+                              if len(ratios) > 1 else "")
                     out.line(f"algo={algo} baseline={args.baseline_ref} baseline_env_steps_per_s={base:.0f} "
-                             f"this_env_steps_per_s={train:.0f} speedup={train / base:.2f}")
+                             f"this_env_steps_per_s={train:.0f} "
+                             f"speedup={statistics.median(ratios):.2f}{spread}")
                 out.line(f"algo={algo} train_env_steps_per_s={train:.0f} "
                          f"env_only_steps_per_s={env_only:.0f} ratio={train / env_only:.3f}")
                 if args.vec_env == "supersuit":
