@@ -569,3 +569,28 @@ def test_links_planted_while_training_are_replaced_or_refused_never_written_thro
     assert train.main(argv) == 2
     assert "refusing to write through it" in capsys.readouterr().err
     assert list(outside.iterdir()) == []
+
+
+def test_a_full_disk_on_resume_exits_2_naming_it_and_leaves_the_run_as_it_was(tmp_path, monkeypatch, capsys):
+    """A resume whose first write fails with ENOSPC: exit 2 with the disk's error (not a
+    traceback), config.yaml as it was, no half-written file left beside it."""
+    import errno
+    import hashlib
+
+    from sb3_diffrew.common import safe_files
+
+    def digest(path) -> str:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=1)
+    before = {p.name: digest(p) for p in run.iterdir() if p.is_file()}
+
+    def full(fd, payload):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(safe_files, "_write_all", full)
+    assert exit_code(train.main, ["--resume", str(run), "--episodes", "3", "--no-progress"]) == 2
+    assert "No space left on device" in capsys.readouterr().err
+    after = {p.name: digest(p) for p in run.iterdir() if p.is_file()}
+    assert after["config.yaml"] == before["config.yaml"]
+    assert not [name for name in after if ".tmp" in name]

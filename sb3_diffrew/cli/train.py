@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import errno
 import sys
 from pathlib import Path
 from typing import Any
@@ -180,6 +181,8 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 
 
 # The config.yaml keys a --config file may set that are flags too (the flag, if given, wins).
+DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)  # a full disk, a quota, a read-only mount
+
 FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seats", "device",
               "checkpoint_every", "eval_every", "eval_episodes", "video_every", "decision_interval",
               "seat_order", "vec_env", "horizon", "best_collision_bound")
@@ -379,9 +382,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))  # exit code 2, before anything starts
     except OSError as err:
         parser.error(f"cannot use run folder: {err}")
-    record_command(run_dir, "sb3_diffrew.cli.train", argv)
-    if args.resume is not None:
-        save_config(run_dir, cfg)  # a longer --episodes is part of the run from now on
+    try:
+        record_command(run_dir, "sb3_diffrew.cli.train", argv)
+        if args.resume is not None:
+            save_config(run_dir, cfg)  # a longer --episodes is part of the run from now on
+    except OSError as err:  # a full disk or a read-only folder: the run's files stay as they were
+        lock.close()
+        parser.error(f"cannot write to run folder {run_dir}: {err}")
     from sb3_diffrew.callbacks import TrainingDiverged
     from sb3_diffrew.persistence import UnsafeOrUnreadableModel
     from sb3_diffrew.training import train
@@ -396,6 +403,12 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError, TrainingDiverged, UnsafeWrite) as err:
         print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.errno not in DISK_ERRORS:
+            raise
+        print(f"error: cannot write to run folder {run_dir}: {err}; the files already written are "
+              f"kept: free space (or make it writable), then --resume {run_dir}", file=sys.stderr)
         return 2
     finally:
         lock.close()

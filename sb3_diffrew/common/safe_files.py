@@ -8,6 +8,7 @@ hold gigabytes). Both are refused here with a ValueError naming the file.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -153,10 +154,15 @@ def write_inside(root: Path, relative: str | Path, data: str | bytes, append: bo
             out = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644,
                           dir_fd=fd)
             try:
-                _write_all(out, payload)
-            finally:
-                os.close(out)
-            os.rename(tmp, name, src_dir_fd=fd, dst_dir_fd=fd)
+                try:
+                    _write_all(out, payload)
+                finally:
+                    os.close(out)
+                os.rename(tmp, name, src_dir_fd=fd, dst_dir_fd=fd)
+            except BaseException:  # a full disk, a kill: the old file stays, no half-written one
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp, dir_fd=fd)
+                raise
     finally:
         os.close(fd)
     return Path(root) / rel
