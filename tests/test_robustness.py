@@ -594,3 +594,23 @@ def test_a_full_disk_on_resume_exits_2_naming_it_and_leaves_the_run_as_it_was(tm
     after = {p.name: digest(p) for p in run.iterdir() if p.is_file()}
     assert after["config.yaml"] == before["config.yaml"]
     assert not [name for name in after if ".tmp" in name]
+
+
+def test_a_sweep_log_planted_as_a_link_is_refused_never_appended_through(tmp_path):
+    """A cell's log in ``<sweep>/logs/`` made a link to a file outside (or a hard link) is
+    refused when the cell's subprocess starts; the file outside stays as it was."""
+    from sb3_diffrew.common.safe_files import UnsafeWrite
+    from sb3_diffrew.sweep.process import LoggedProcess
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious\n")
+    logs = tmp_path / "sweep" / "logs"
+    logs.mkdir(parents=True)
+    (logs / "cell.log").symlink_to(victim)
+    os.link(victim, logs / "other.log")
+    for name in ("cell.log", "other.log"):
+        with pytest.raises(UnsafeWrite):
+            LoggedProcess(["true"], logs / name)
+    assert victim.read_text() == "precious\n"
+    done = LoggedProcess([sys.executable, "-c", "print('ran')"], logs / "fresh.log")
+    assert done.wait(30) == 0 and "ran" in (logs / "fresh.log").read_text()

@@ -122,6 +122,29 @@ def _write_all(fd: int, payload: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
+def open_for_append(root: Path, relative: str | Path) -> int:
+    """A descriptor appending to ``root/relative`` (made where missing), opened as
+    :func:`write_inside` writes: no component followed through a link, and only a regular file
+    with one name (a log, ``progress.csv``); :class:`UnsafeWrite` otherwise."""
+    rel = Path(relative)
+    fd = _open_dir(Path(root), rel.parts[:-1])
+    try:
+        try:
+            out = os.open(rel.name, os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0),
+                          0o644, dir_fd=fd)
+        except OSError as err:
+            if err.errno != errno.ELOOP:
+                raise
+            raise UnsafeWrite(f"{Path(root, rel)} is a link: refusing to append through it") from None
+    finally:
+        os.close(fd)
+    info = os.fstat(out)
+    if not stat.S_ISREG(info.st_mode) or info.st_nlink > 1:
+        os.close(out)
+        raise UnsafeWrite(f"{Path(root, rel)} is not a regular file with one name: refusing to append to it")
+    return out
+
+
 def write_inside(root: Path, relative: str | Path, data: str | bytes, append: bool = False) -> Path:
     """Write ``data`` to ``root/relative`` so that it stays inside ``root`` at the moment of the
     write: no component is followed through a link, and the file is replaced atomically (a
@@ -130,39 +153,28 @@ def write_inside(root: Path, relative: str | Path, data: str | bytes, append: bo
     another name. ``root`` itself is the caller's (checked when the command starts)."""
     rel = Path(relative)
     payload = data.encode() if isinstance(data, str) else data
+    if append:
+        out = open_for_append(root, rel)
+        try:
+            _write_all(out, payload)
+        finally:
+            os.close(out)
+        return Path(root) / rel
     fd = _open_dir(Path(root), rel.parts[:-1])
-    name = rel.name
+    name, tmp = rel.name, f".{rel.name}.tmp{os.getpid()}"
     try:
-        if append:
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+        out = os.open(tmp, flags, 0o644, dir_fd=fd)
+        try:
             try:
-                out = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_APPEND | getattr(os, "O_NOFOLLOW", 0),
-                              0o644, dir_fd=fd)
-            except OSError as err:
-                if err.errno != errno.ELOOP:
-                    raise
-                raise UnsafeWrite(f"{Path(root, rel)} is a link: refusing to append through it") from None
-            try:
-                info = os.fstat(out)
-                if not stat.S_ISREG(info.st_mode) or info.st_nlink > 1:
-                    raise UnsafeWrite(f"{Path(root, rel)} is not a regular file with one name: refusing "
-                                      "to append to it")
                 _write_all(out, payload)
             finally:
                 os.close(out)
-        else:
-            tmp = f".{name}.tmp{os.getpid()}"
-            out = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o644,
-                          dir_fd=fd)
-            try:
-                try:
-                    _write_all(out, payload)
-                finally:
-                    os.close(out)
-                os.rename(tmp, name, src_dir_fd=fd, dst_dir_fd=fd)
-            except BaseException:  # a full disk, a kill: the old file stays, no half-written one
-                with contextlib.suppress(OSError):
-                    os.unlink(tmp, dir_fd=fd)
-                raise
+            os.rename(tmp, name, src_dir_fd=fd, dst_dir_fd=fd)
+        except BaseException:  # a full disk, a kill: the old file stays, no half-written one
+            with contextlib.suppress(OSError):
+                os.unlink(tmp, dir_fd=fd)
+            raise
     finally:
         os.close(fd)
     return Path(root) / rel

@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from ..common.safe_files import load_yaml_file
+from ..common.safe_files import load_yaml_file, write_inside
 from ..rewards import check_reward_origin, reward_label
 from ..run import check_no_symlinks, load_config, own_eval_dir, protocol_dir
 
@@ -99,10 +99,10 @@ def record_spec(folder: Path, spec: SweepSpec) -> None:
         axes = {k: sorted(set(saved.get(k, [])) | set(getattr(spec, k)))
                 for k in ("algos", "rewards", "penetrations", "seeds")}
         saved["episodes"] = spec.episodes
-        path.write_text(yaml.safe_dump({**saved, **axes}, sort_keys=False))
+        write_inside(folder, SPEC_FILE, yaml.safe_dump({**saved, **axes}, sort_keys=False))
         return
     folder.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(dataclasses.asdict(spec), sort_keys=False))
+    write_inside(folder, SPEC_FILE, yaml.safe_dump(dataclasses.asdict(spec), sort_keys=False))
 
 
 def cell_dir(folder: Path, cell: Cell) -> Path:
@@ -245,9 +245,7 @@ def finish_cell(spec: SweepSpec, run: Path, evaluate_s: float | None = None) -> 
     done = {"episodes": metrics["episodes"], "eval_trials": spec.eval_trials,
             "eval_episodes": spec.eval_episodes, "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
             "train_s": training_seconds(run), "evaluate_s": evaluate_s, "metrics": metrics}
-    tmp = run / f"{DONE_FILE}.tmp"
-    tmp.write_text(json.dumps(done, indent=1))
-    tmp.replace(run / DONE_FILE)
+    write_inside(run, DONE_FILE, json.dumps(done, indent=1))
     return metrics
 
 

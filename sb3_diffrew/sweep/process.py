@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ..common.safe_files import open_for_append
+
 
 def _die_with_parent() -> None:
     """In the child, before exec: SIGTERM when the process that started it dies (a lost node,
@@ -22,8 +24,8 @@ class LoggedProcess:
     """A subprocess whose output is appended to a log file."""
 
     def __init__(self, cmd: list[str], log: Path, cwd: Path | None = None) -> None:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        self.log = open(log, "a")  # noqa: SIM115 - closed in stop()/wait()
+        # never through a link planted in the sweep folder's logs/ (closed in stop()/wait())
+        self.log = os.fdopen(open_for_append(log.parent.parent, Path(log.parent.name, log.name)), "a")
         self.log.write(f"\n$ {' '.join(cmd)}\n")
         self.log.flush()
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd,
