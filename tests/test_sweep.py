@@ -254,3 +254,59 @@ def test_the_results_page_is_regenerated_byte_for_byte_from_the_kept_runs(tiny_s
     assert (tmp_path / "docs" / "results" / "fig3_success.png").exists()
     assert report_main(argv) == 0
     assert page.read_bytes() == first
+
+
+SEARCH = ["--search", "optuna", "--trials", "2", "--algos", "ippo", "--rewards", "dr",
+          "--penetrations", "0.5", "--seeds", "0", "--episodes", "2", "--eval-trials", "1",
+          "--eval-episodes", "1", "--cpus-per-run", "1", "--num-cpus", "2", "--no-progress",
+          "--set-space", "learning_rate=1e-4:1e-3:log", "--set-space", "n_epochs=2:6"]
+
+
+def test_an_optuna_search_runs_its_trials_and_writes_the_best_config_train_reads_back(tmp_path, capsys):
+    """Two trials of one cell, each a run with its own sampled --set values inside the space,
+    evaluated; search.csv lists them; best_config.yaml is the best trial's config.yaml and
+    ``train.py --config`` resolves it to that trial's values."""
+    import json
+
+    import yaml
+
+    from sb3_diffrew.cli import train
+
+    done = run_sweep([*SEARCH, "--name", "search"], tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    folder = tmp_path / "search"
+    trials = sorted((folder / "runs").iterdir())
+    assert len(trials) == 2 and all((t / DONE_FILE).exists() for t in trials)
+    values = [json.loads((t / "search_values.json").read_text()) for t in trials]
+    for v, t in zip(values, trials):
+        assert 1e-4 <= v["learning_rate"] <= 1e-3
+        assert 2 <= v["n_epochs"] <= 6 and isinstance(v["n_epochs"], int)
+        assert load_config(t).hyperparams["learning_rate"] == v["learning_rate"]
+    assert values[0] != values[1]
+    table = pd.read_csv(folder / "search.csv")
+    assert sorted(table["trial"]) == [t.name for t in trials]
+    best = yaml.safe_load((folder / "best_config.yaml").read_text())
+    assert best["hyperparams"]["learning_rate"] in [v["learning_rate"] for v in values]
+    capsys.readouterr()
+    assert train.main(["--config", str(folder / "best_config.yaml"), "--print-config"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["hyperparams"] == best["hyperparams"]
+
+
+@pytest.mark.parametrize("change, message", [
+    (["--algos", "ippo", "madqn"], "one value each to --algos"),
+    (["--set-space", "warp=1:2"], "train.py refuses warp"),
+    (["--set-space", "learning_rate=0:1e-3:log"], "log scale needs LOW > 0"),
+    (["--set-space", "learning_rate=1e-3:1e-4"], "LOW must be below HIGH"),
+    (["--trials", "0"], "--trials=0 must be >= 1"),
+])
+def test_bad_search_arguments_exit_2_before_ray_starts(tmp_path, capsys, change, message):
+    args = list(SEARCH)
+    flag = change[0]
+    if flag in args and flag != "--set-space":
+        i = args.index(flag)
+        del args[i:i + 2]
+    with pytest.raises(SystemExit) as err:
+        sweep.main([*args, *change, "--sweep-dir", str(tmp_path), "--name", "bad"])
+    assert err.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

@@ -5,6 +5,8 @@
     python sweep.py --algos mappo --rewards dr gr --seeds 0 1 2 --episodes 2000 --name mappo
     python sweep.py --profile authors --name authors            # the setting of the authors' code
     python sweep.py --address auto --name paper                 # on a running Ray cluster
+    python sweep.py --search optuna --trials 20 --algos ippo --rewards dr --penetrations 0.5 \
+        --seeds 0 --set-space learning_rate=1e-4:1e-3:log --name tune   # a search on one cell
 
 Each cell is a ``train.py`` run (a plain run folder under ``sweeps/<name>/runs/``) followed by
 ``evaluate.py`` (--eval-trials x --eval-episodes, the best checkpoint). Without --address a
@@ -35,9 +37,11 @@ from sb3_diffrew.sweep import (
     cell_status,
     check_fits,
     measured_costs,
+    record_failures,
     record_spec,
     sweep_dir,
 )
+from sb3_diffrew.sweep.search import SEARCHERS, parse_space
 
 PAPER_EPISODES = 50_000  # the paper's budget per run (Table 2)
 PAPER_NODE_CPUS = 64  # the cluster node --dry-run prices the grid on
@@ -74,17 +78,26 @@ def parse_args(argv: list[str] | None):
                    help="CPUs of the local Ray (default: this machine's); ignored with --address")
     p.add_argument("--max-concurrent", type=int, default=None, help="cap on runs at once")
     p.add_argument("--max-retries", type=int, default=2, help="retries of a crashed run")
+    p.add_argument("--search", choices=SEARCHERS, default="grid",
+                   help="grid: every cell of the axes; optuna: an Optuna search over --set-space on "
+                        "one cell (one value per axis), maximising its greedy success")
+    p.add_argument("--trials", type=int, default=20, help="--search optuna: trials to run")
+    p.add_argument("--set-space", action="append", default=[], metavar="KEY=LOW:HIGH[:log]",
+                   help="--search optuna: a --set key to search, uniform (integers if both bounds "
+                        "are) or log-uniform; repeatable")
     p.add_argument("--dry-run", action="store_true", help="print the cells and the CPU plan, run nothing")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p, p.parse_args(argv)
 
 
-def require_ray() -> None:
-    """Ray is the sweep's engine, an extra of the package: say how to install it."""
+def require_ray(search: str = "grid") -> None:
+    """Ray (and Optuna for a search) drive the sweep, extras of the package: say how to install."""
     try:
         import ray  # noqa: F401
-    except ImportError:
-        raise SweepError('sweep.py runs its cells on Ray Tune, which is not installed here: '
+        if search == "optuna":
+            import optuna  # noqa: F401
+    except ImportError as err:
+        raise SweepError(f'sweep.py needs {err.name}, which is not installed here: '
                          'pip install -e ".[sweep]" (or ".[dev]", which includes it)') from None
 
 
@@ -107,6 +120,7 @@ def check_args(args: argparse.Namespace) -> SweepSpec:
         raise ValueError("--max-concurrent must be >= 1")
     if args.cpus_per_run is not None and args.cpus_per_run <= 0:
         raise ValueError("--cpus-per-run must be > 0")
+    check_search(args)
     spec = SweepSpec(name=args.name, algos=list(args.algos), rewards=list(args.rewards),
                      penetrations=list(args.penetrations), seeds=list(args.seeds), episodes=args.episodes,
                      sets=list(args.set), eval_trials=args.eval_trials, eval_episodes=args.eval_episodes,
@@ -127,6 +141,33 @@ def check_args(args: argparse.Namespace) -> SweepSpec:
         except SystemExit:  # argparse rejected a choice (an unknown algorithm or reward)
             raise ValueError(f"cell {cell.name}: train.py rejects {' '.join(argv)}") from None
     return spec
+
+
+def check_search(args: argparse.Namespace) -> None:
+    """A search's arguments (ValueError naming the bad one); each dimension's bounds are tried
+    as ``--set`` values of the cell, so a key train.py refuses fails before Ray starts."""
+    if args.search == "grid":
+        if args.set_space:
+            raise ValueError("--set-space needs --search optuna")
+        return
+    many = [f"--{n}" for n in ("algos", "rewards", "penetrations", "seeds") if len(getattr(args, n)) != 1]
+    if many:
+        raise ValueError(f"--search optuna searches one cell: give one value each to {', '.join(many)}")
+    if args.trials < 1:
+        raise ValueError(f"--trials={args.trials} must be >= 1")
+    dims = parse_space(args.set_space)
+    if not dims:
+        raise ValueError("--search optuna needs at least one --set-space KEY=LOW:HIGH[:log]")
+    for dim in dims:
+        for bound in (dim.low, dim.high):
+            argv = ["--algo", args.algos[0], "--reward", args.rewards[0], "--profile", args.profile,
+                    *[a for item in args.set for a in ("--set", item)], "--set", f"{dim.key}={bound!r}"]
+            try:
+                train.build_config(train.parse_args(argv)[0])
+            except (SystemExit, ValueError) as err:
+                raise ValueError(f"--set-space {dim.key}: train.py refuses {dim.key}={bound!r}"
+                                 f"{f' ({err})' if isinstance(err, ValueError) else ''}") from None
+    args.space = dims
 
 
 def print_plan(spec: SweepSpec, folder: Path, cpus_per_run: float, cpus: float,
@@ -192,14 +233,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.address is None:
             check_fits(cpus_per_run, local_cpus)
         if args.dry_run:
+            if args.search != "grid":
+                print(f"search {args.search}: {args.trials} trials of {spec.cells()[0].name} over "
+                      + ", ".join(f"{d.key} in [{d.low:g}, {d.high:g}]{' (log)' if d.log else ''}"
+                                  for d in args.space) + f"; results in {folder}")
+                return 0
             print_plan(spec, folder, cpus_per_run, local_cpus, args.max_concurrent)
             return 0
-        require_ray()
+        require_ray(args.search)
         record_spec(folder, spec)
     except (ValueError, SweepError) as err:
         parser.error(str(err))
     except OSError as err:
         parser.error(f"cannot use sweep folder: {err}")
+    if args.search != "grid":
+        return search_main(args, spec, folder, cpus_per_run)
     todo = [c for c in spec.cells() if cell_status(folder, spec, c)[0] != "done"]
     if not todo:
         print(f"all {len(spec.cells())} cells of {folder} are done; report: "
@@ -225,6 +273,32 @@ def main(argv: list[str] | None = None) -> int:
           + (f"; {len(left)} not done: run the same command to go on" if left else "")
           + f"\nreport: python -m sb3_diffrew.report {folder}")
     return 1 if failures or left else 0
+
+
+def search_main(args: argparse.Namespace, spec: SweepSpec, folder: Path, cpus_per_run: float) -> int:
+    from sb3_diffrew.sweep import run_sweep
+    from sb3_diffrew.sweep.search import BEST_CONFIG, SEARCH_FILE, record_results
+
+    try:
+        _, failures = run_sweep(spec, folder, spec.cells(), cpus_per_run, args.address, args.num_cpus,
+                                args.max_concurrent, args.max_retries, not args.no_progress,
+                                search=(args.space, args.trials))
+    except SweepError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nstopped: finished trials are kept; run the same command to add trials", file=sys.stderr)
+        return 130
+    if failures:
+        record_failures(folder, failures)
+    best = record_results(folder, spec, args.space)
+    if best is None:
+        print(f"no trial of {folder} finished", file=sys.stderr)
+        return 1
+    print(f"\nbest trial: {best.name} (every trial: {folder / SEARCH_FILE})\n"
+          f"its configuration: {folder / BEST_CONFIG}; train it again with\n"
+          f"  python train.py --config {folder / BEST_CONFIG}")
+    return 1 if failures else 0
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from ..run import check_no_symlinks, load_config, own_eval_dir, protocol_dir
 
 SPEC_FILE = "sweep.yaml"
 DONE_FILE = "cell_done.json"
+SEARCH_VALUES = "search_values.json"  # a search trial's sampled --set values (sweep.search)
 PROGRESS_WINDOW = 100  # episodes in the running success rate and return reported to Tune
 
 

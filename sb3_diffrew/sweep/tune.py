@@ -10,8 +10,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..common.safe_files import write_inside
 from .cells import (
     DONE_FILE,
+    SEARCH_VALUES,
     SPEC_FILE,
     Cell,
     SweepError,
@@ -47,8 +49,15 @@ def cell_trainable():
                 raise RuntimeError(f"{self.folder} is not visible on node {socket.gethostname()}: on a "
                                    "cluster the sweep folder must be on a filesystem every node mounts "
                                    "at the same path")
+            self.space = config.get("space")  # a search trial's sampled values (sweep.search)
             self.run = cell_dir(self.folder, self.cell)
-            self.log_path = self.folder / "logs" / f"{self.cell.name}.log"
+            if self.space is not None:
+                values = {k: v.item() if hasattr(v, "item") else v for k, v in self.space.items()}
+                self.space = values
+                self.spec = dataclasses.replace(self.spec, sets=[*self.spec.sets,
+                                                                 *[f"{k}={v!r}" for k, v in values.items()]])
+                self.run = self.run.with_name(f"{self.cell.name}_{self.trial_id}")
+            self.log_path = self.folder / "logs" / f"{self.run.name}.log"
             self.child: LoggedProcess | None = None
             self.phase = "done" if is_done(self.run, self.spec) else "train"
             self.started = time.monotonic()  # the running phase's start
@@ -72,15 +81,17 @@ def cell_trainable():
                 else:
                     self._start(evaluate_command(self.spec, self.run))
             code = self.child.wait(POLL_S)
-            if code is None:
-                return {**progress_metrics(self.run), "phase": self.phase}
+            if code is None:  # a searcher reads the objective from every result: NaN until known
+                return {"success_rate": float("nan"), **progress_metrics(self.run), "phase": self.phase}
             self.child = None
             if code != 0:
                 script = "train.py" if self.phase == "train" else "evaluate.py"
                 raise RuntimeError(f"{script} exited with {code} for {self.cell.name}; see {self.log_path}")
             if self.phase == "train":
                 self.phase = "evaluate"
-                return {**progress_metrics(self.run), "phase": "train"}
+                if self.space is not None:
+                    write_inside(self.run, SEARCH_VALUES, json.dumps(self.space))
+                return {"success_rate": float("nan"), **progress_metrics(self.run), "phase": "train"}
             self.phase = "done"
             return {**finish_cell(self.spec, self.run, time.monotonic() - self.started), "done": True}
 
@@ -109,7 +120,9 @@ class SweepProgress:
 
         class _Callback(tune.Callback):
             def on_trial_result(cb, iteration, trials, trial, result):  # noqa: N805, ARG002
-                self.update(trial.config["cell"], result)
+                # a search's trials share one cell: each is its own run
+                key = trial.trial_id if "space" in trial.config else Cell(**trial.config["cell"]).name
+                self.update(key, result)
 
             def on_trial_complete(cb, iteration, trials, trial):  # noqa: N805, ARG002
                 self.finished(ok=True)
@@ -127,8 +140,7 @@ class SweepProgress:
     def _postfix(self) -> None:
         self.bar.set_postfix_str(f"cells {self.cells_done}/{self.cells_total} done, {self.failed} failed")
 
-    def update(self, cell: dict[str, Any], result: dict[str, Any]) -> None:
-        name = Cell(**cell).name
+    def update(self, name: str, result: dict[str, Any]) -> None:
         episodes = int(result.get("episodes", 0) or 0)
         self.bar.update(max(0, episodes - self.episodes.get(name, 0)))
         self.episodes[name] = max(episodes, self.episodes.get(name, 0))
@@ -147,8 +159,11 @@ class SweepProgress:
 def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: float,
               address: str | None = None, num_cpus: int | None = None,
               max_concurrent: int | None = None, max_retries: int = 2,
-              show_progress: bool = True) -> tuple[list[str], list[tuple[str, str]]]:
-    """Run ``cells`` as Tune trials; (cells finished, (cell, error) of those that failed)."""
+              show_progress: bool = True, search: tuple[list, int] | None = None,
+              ) -> tuple[list[str], list[tuple[str, str]]]:
+    """Run ``cells`` as Tune trials; (cells finished, (cell, error) of those that failed).
+    ``search``: (dimensions, trials) of an Optuna search over the one cell of ``spec``
+    (``sweep.search``) instead of the grid."""
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # Tune's plain reporter: verbose=0 is quiet
     import ray
     from ray import tune
@@ -161,20 +176,40 @@ def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: fl
     try:
         check_fits(cpus_per_run, node_cpus())
         status = {c.name: cell_status(folder, spec, c) for c in spec.cells()}
-        progress = SweepProgress(len(status) * spec.episodes, {k: v[1] for k, v in status.items()},
-                                 len(status), sum(v[0] == "done" for v in status.values()), show_progress)
+        shared = {"folder": str(folder), "spec": dataclasses.asdict(spec), "cpus_per_run": cpus_per_run,
+                  # the sweep's own folder: a user's reward imports from there, as in train.py
+                  "workdir": str(Path.cwd())}
+        if search is None:
+            progress = SweepProgress(len(status) * spec.episodes, {k: v[1] for k, v in status.items()},
+                                     len(status), sum(v[0] == "done" for v in status.values()), show_progress)
+            param_space = {**shared, "cell": tune.grid_search([dataclasses.asdict(c) for c in cells
+                                                               if status[c.name][0] != "done"])}
+            searcher, samples = None, 1
+        else:
+            import optuna
+            from ray.tune.search.optuna import OptunaSearch
+
+            optuna.logging.set_verbosity(optuna.logging.WARNING)  # its per-study info lines
+
+            from .search import OBJECTIVE
+
+            dims, samples = search
+            progress = SweepProgress(samples * spec.episodes, {}, samples, 0, show_progress)
+            param_space = {**shared, "cell": dataclasses.asdict(cells[0]),
+                           "space": {d.key: d.tune_domain() for d in dims}}
+            searcher = OptunaSearch(metric=OBJECTIVE, mode="max", seed=cells[0].seed)
+
+        def trial_name(trial) -> str:
+            name = Cell(**trial.config["cell"]).name
+            return f"{name}_{trial.trial_id}" if search is not None else name
+
         trainable = tune.with_resources(cell_trainable(), {"cpu": cpus_per_run})
         tuner = tune.Tuner(
             trainable,
-            param_space={"folder": str(folder), "spec": dataclasses.asdict(spec),
-                         "cpus_per_run": cpus_per_run,
-                         # the sweep's own folder: a user's reward imports from there, as in train.py
-                         "workdir": str(Path.cwd()),
-                         "cell": tune.grid_search([dataclasses.asdict(c) for c in cells
-                                                   if status[c.name][0] != "done"])},
-            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent,
-                                        trial_name_creator=lambda t: Cell(**t.config["cell"]).name,
-                                        trial_dirname_creator=lambda t: Cell(**t.config["cell"]).name),
+            param_space=param_space,
+            tune_config=tune.TuneConfig(max_concurrent_trials=max_concurrent, search_alg=searcher,
+                                        num_samples=samples, trial_name_creator=trial_name,
+                                        trial_dirname_creator=trial_name),
             run_config=tune.RunConfig(name=time.strftime("%Y%m%d-%H%M%S"), storage_path=str(folder / "ray"),
                                       failure_config=tune.FailureConfig(max_failures=max_retries),
                                       callbacks=[progress.callback], verbose=0),
