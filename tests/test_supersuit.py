@@ -139,3 +139,41 @@ def test_without_the_supersuit_extra_the_supersuit_path_says_how_to_install_it(m
     with pytest.raises(SystemExit) as stop:
         train.main(["--algo", "ippo", "--vec-env", "supersuit", "--print-config"])
     assert stop.value.code == 2 and "sb3-diffrew[supersuit]" in capsys.readouterr().err
+
+
+def readme_supersuit_snippet() -> str:
+    """The README's SuperSuit recipe, the Python block that imports supersuit, as written."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "import supersuit" in b]
+    assert len(blocks) == 1, "the README has one SuperSuit recipe"
+    return "from envs import highway_v0\nfrom sb3_diffrew.rewards import make_reward_env\n" + blocks[0]
+
+
+def test_the_readmes_supersuit_recipe_runs_as_written_for_one_episode(monkeypatch):
+    """The snippet itself (imports, threads, VecMonitor, PPO's settings), its budget cut to one
+    episode of each copy so the default run stays short; the budget as written is the slow test."""
+    source = readme_supersuit_snippet()
+    assert "model.learn(2 * 25 * 180 * 10" in source
+    namespace: dict = {}
+    exec(compile(source.replace("2 * 25 * 180 * 10", "2 * 25 * 180 * 1").replace(
+        "progress_bar=True", "progress_bar=False"), "README.md", "exec"), namespace)  # noqa: S102
+    model, venv = namespace["model"], namespace["venv"]
+    try:
+        assert model.num_timesteps >= 2 * 25 * 180
+        assert np.isfinite(model.logger.name_to_value["train/value_loss"])  # an update happened
+    finally:
+        venv.close()
+
+
+@pytest.mark.slow
+def test_the_readmes_supersuit_recipe_runs_as_written():
+    namespace: dict = {}
+    exec(compile(readme_supersuit_snippet().replace("progress_bar=True", "progress_bar=False"),
+                 "README.md", "exec"), namespace)  # noqa: S102
+    try:
+        assert namespace["model"].num_timesteps >= 2 * 25 * 180 * 10
+    finally:
+        namespace["venv"].close()
