@@ -6,11 +6,15 @@
 - ``ippo`` runs become sb3-contrib ``MaskablePPO`` with SB3's own ``MaskableActorCriticPolicy``
   (the same networks; ours only computes them faster), acting exactly as ours on the same
   observations and masks;
+- ``mappo`` runs become the same ``MaskablePPO`` on the CAV's own observation (without the
+  global state our vector layer appends): its actor, acting exactly as ours; its critic is
+  dropped (it read the global state, which a stock policy's input does not hold), so the
+  exported value head is zero, not a trained critic: fine-tuning it starts the critic anew;
 - ``madqn`` runs become SB3 ``DQN`` on the observation without the mask our MADQN carries in
   it: the same Q-network, so the same greedy action wherever every action is legal (stock DQN
   has no masks; pass them yourself where some are not);
-- ``mappo`` (its central critic reads the global state through our own policy class) and
-  ``qmix`` (a mixer, not an SB3 policy) have no stock equivalent and are refused.
+- ``qmix`` (a recurrent agent network and a mixer, not an SB3 policy) has no stock
+  equivalent and is refused.
 
 The ``.zip`` holds the run's own hyperparameters (gamma per decision, the rollout and update
 intervals of its schedule); beside it go the run's ``config.yaml`` (``<name>.config.yaml``:
@@ -35,7 +39,7 @@ from .algos import RMSPROP, default_hyperparams, per_decision, resolved_schedule
 from .evaluation import CheckpointError, open_model
 from .run import check_no_symlinks, load_config, named_model, validate_loaded
 
-EXPORTABLE = ("ippo", "madqn")
+EXPORTABLE = ("ippo", "mappo", "madqn")
 
 
 def stock_model(run: Path, model_name: str = "best"):
@@ -47,7 +51,7 @@ def stock_model(run: Path, model_name: str = "best"):
     validate_loaded(cfg, run)
     if cfg.algo not in EXPORTABLE:
         raise ValueError(f"{run} is a {cfg.algo} run: only {EXPORTABLE} have a stock SB3 equivalent "
-                         "(MAPPO's central critic and QMIX's mixer are this toolkit's own)")
+                         "(QMIX's recurrent agents and mixer are this toolkit's own)")
     path = named_model(run, model_name)
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
@@ -57,14 +61,26 @@ def stock_model(run: Path, model_name: str = "best"):
     venv, ours = open_model(cfg, path)
     venv.close()
     kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
-    if cfg.algo == "ippo":
-        stock = MaskablePPO("MlpPolicy", _Spaces(ours.observation_space, ours.action_space),
+    if cfg.algo in ("ippo", "mappo"):
+        obs_space = ours.observation_space
+        if cfg.algo == "mappo":  # the actor's part: the CAV's own observation
+            actor_dim = ours.policy.actor_dim
+            obs_space = spaces.Box(-float("inf"), float("inf"), (actor_dim,), dtype=obs_space.dtype)
+        stock = MaskablePPO("MlpPolicy", _Spaces(obs_space, ours.action_space),
                             gamma=hp["gamma"], learning_rate=hp["learning_rate"],
                             n_steps=schedule["rollout_steps_per_copy"], batch_size=hp["batch_size"],
                             n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
                             ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
                             policy_kwargs=kwargs, device="cpu")
-        stock.policy.load_state_dict(ours.policy.state_dict())
+        if cfg.algo == "ippo":
+            stock.policy.load_state_dict(ours.policy.state_dict())
+        else:  # the actor's layers; the value head zeroed (the central critic is not exported)
+            stock.policy.mlp_extractor.policy_net.load_state_dict(
+                ours.policy.mlp_extractor.policy_net.state_dict())
+            stock.policy.action_net.load_state_dict(ours.policy.action_net.state_dict())
+            with th.no_grad():
+                stock.policy.value_net.weight.zero_()
+                stock.policy.value_net.bias.zero_()
     else:
         n_actions = int(ours.action_space.n)
         obs_dim = ours.observation_space.shape[0] - n_actions  # without the mask MADQN carries
@@ -133,6 +149,10 @@ def write_card(run: Path, model_name: str, out: Path, stock_class: str) -> tuple
              "`predict`: the policy was trained on masked actions." if stock_class == "MaskablePPO" else
              "Stock DQN has no masks: where a lane change is illegal (off the road, or a vehicle within "
              "the gap), mask it yourself (take the arg-max over legal actions of `q_net`).")
+    if cfg.algo == "mappo":
+        masks += (" The critic is not exported: MAPPO's centralised critic read the global state, "
+                  "which this policy's input does not hold, so its value head is zero (an actor for "
+                  "acting; fine-tuning trains a critic from scratch).")
     card = out.with_name(f"{out.stem}.md")
     card.write_text(f"""---
 library_name: stable-baselines3

@@ -11,10 +11,10 @@ from sb3_diffrew import export
 from sb3_diffrew.algos import default_hyperparams, make_algo_env
 
 
-def observations(algo: str, steps: int = 60):
+def observations(algo: str, steps: int = 60, n_seats: int = 8):
     """Real observations and masks of the highway, as the algorithm's VecEnv gives them."""
     venv = make_algo_env(algo, default_hyperparams(algo), HighwayConfig(penetration=1.0), "dr", None,
-                         n_envs=1, n_seats=8, env_in_learner=True, training=False)
+                         n_envs=1, n_seats=n_seats, env_in_learner=True, training=False)
     rng = np.random.default_rng(0)
     venv.seed(0)
     obs, out = venv.reset(), []
@@ -39,6 +39,33 @@ def test_an_exported_ippo_model_loads_in_maskable_ppo_and_acts_as_ours(tmp_path)
         a, _ = ours.predict(obs, deterministic=True, action_masks=masks)
         b, _ = stock.predict(obs, deterministic=True, action_masks=masks)
         assert np.array_equal(a, b)
+
+
+def test_an_exported_mappo_actor_loads_in_maskable_ppo_and_acts_as_ours_on_the_own_observation(tmp_path):
+    """MAPPO's actor reads the CAV's own observation: the stock model, given that part alone,
+    takes our greedy actions; its value head is zero (the central critic is not exported)."""
+    import torch as th
+    from sb3_contrib import MaskablePPO
+
+    run = run_train(tmp_path, "mappo", "dr", episodes=2)
+    assert export.main([str(run), "--model", "final", "--out", str(tmp_path / "m.zip")]) == 0
+    stock = MaskablePPO.load(tmp_path / "m.zip", device="cpu")
+    ours, _ = export.stock_model(run, "final")
+    actor_dim = ours.policy.actor_dim
+    assert stock.observation_space.shape == (actor_dim,)
+    seen = set()
+    from sb3_diffrew.run import load_config
+
+    for obs, masks in observations("mappo", n_seats=load_config(run).n_seats):
+        a, _ = ours.predict(obs, deterministic=True, action_masks=masks)
+        b, _ = stock.predict(obs[:, :actor_dim], deterministic=True, action_masks=masks)
+        assert np.array_equal(a, b)
+        seen |= set(a.tolist())
+    assert len(seen) > 1  # the policy's choices, not one action everywhere
+    with th.no_grad():
+        values = stock.policy.predict_values(th.as_tensor(obs[:, :actor_dim]))
+    assert th.count_nonzero(values) == 0
+    assert "critic is not exported" in (tmp_path / "m.md").read_text()
 
 
 def test_an_exported_madqn_model_loads_in_dqn_and_acts_as_ours_where_every_action_is_legal(tmp_path):
