@@ -360,7 +360,7 @@ class VideoRecorder(BaseCallback):
 
     def record(self) -> Path:
         from .evaluation import run_episodes
-        from .video import tensorboard_video, write_frames
+        from .video import tensorboard_video, titled, write_frames
 
         self._last = ep = self.episode_log.episodes
         frames: list = []
@@ -368,6 +368,7 @@ class VideoRecorder(BaseCallback):
         run_episodes(self.model, self.venv, 1, frames=frames, max_frames=self.episode_steps)
         folder = self.run_dir / "videos"
         folder.mkdir(exist_ok=True)
+        frames = titled(frames, f"{self.run_dir.name}: after episode {ep}, greedy, seed {self.seed}")
         path = write_frames(folder / f"ep_{ep:07d}.mp4", frames, self.fps)
         tensorboard_video(self.episode_log.writer, "eval/drive", frames, self.fps, ep)
         return path

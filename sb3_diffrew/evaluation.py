@@ -140,6 +140,14 @@ def run_episodes(model, venv, episodes: int, deterministic: bool = True,
     return TrialResult(acc.summary(), float(np.mean(returns)))
 
 
+CLIP_SECONDS = 30.0  # of driving in an evaluation's video
+
+
+def decision_seconds(venv) -> float:
+    """Seconds of driving between two decisions of ``venv`` (a frame is drawn at each)."""
+    return float(venv.step_length) * int(getattr(venv, "decision_interval", 1))
+
+
 def run_trials(model, venv, trials: int, episodes: int, seed: int, deterministic: bool = True,
                frames: list | None = None, desc: str = "evaluating",
                show_progress: bool = True) -> list[TrialResult]:
@@ -151,7 +159,8 @@ def run_trials(model, venv, trials: int, episodes: int, seed: int, deterministic
         for trial in range(trials):
             venv.seed(seed + trial)
             results.append(run_episodes(model, venv, episodes, deterministic,
-                                        frames=frames if trial == 0 else None, max_frames=300,
+                                        frames=frames if trial == 0 else None,
+                                        max_frames=max(1, round(CLIP_SECONDS / decision_seconds(venv))),
                                         progress=bar))
     finally:
         bar.close()
@@ -223,8 +232,11 @@ def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
     row["tables"] = str(folder)
     write_tables(folder, [row])
     write_trials(folder, row, results, seed)
-    for path in recordings if frames else ():  # after the tables: a failing video never loses them
-        write_frames(path, frames, fps=1.0 / env_cfg.step_length)
+    title = (f"{run_dir.name}: {path.stem}, {cfg.algo} + {cfg.reward}, "
+             f"{100 * env_cfg.penetration:g} % CAVs, {mode}, trial seed {seed}")
+    for out in recordings if frames else ():  # after the tables: a failing video never loses them
+        # a frame per decision, played in real time
+        write_frames(out, frames, fps=1.0 / (env_cfg.step_length * cfg.decision_interval), title=title)
     return row
 
 

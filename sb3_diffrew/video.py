@@ -17,11 +17,30 @@ import numpy as np
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
 
-def write_frames(path: Path, frames: Sequence[np.ndarray], fps: float) -> Path:
-    """``frames`` (H, W, 3 uint8) to ``path``: an MP4 (H.264) or a looping GIF, by suffix."""
+TITLE_PX = 16  # the title band above each frame (frame sizes stay multiples of 16)
+
+
+def titled(frames: Sequence[np.ndarray], title: str) -> list[np.ndarray]:
+    """``frames`` with a band above them naming what they show (run, model, setting, seed)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    if not frames:
+        return []
+    width = frames[0].shape[1]
+    band = Image.new("RGB", (width, TITLE_PX), (255, 255, 255))
+    ImageDraw.Draw(band).text((4, 2), title, fill=(20, 20, 20), font=ImageFont.load_default())
+    top = np.asarray(band, dtype=np.uint8)
+    return [np.concatenate([top, f], axis=0) for f in frames]
+
+
+def write_frames(path: Path, frames: Sequence[np.ndarray], fps: float, title: str | None = None) -> Path:
+    """``frames`` (H, W, 3 uint8) to ``path``: an MP4 (H.264) or a looping GIF, by suffix;
+    ``title`` above them, if given."""
     import imageio.v2 as imageio
 
     path = Path(path)
+    if title is not None:
+        frames = titled(frames, title)
     if path.suffix.lower() == ".mp4":
         imageio.mimsave(path, list(frames), fps=fps, codec="libx264", quality=7, macro_block_size=16)
     elif path.suffix.lower() == ".gif":

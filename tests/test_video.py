@@ -13,6 +13,7 @@ from test_training import run_train
 from envs.highway import render as rd
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.cli import evaluate
+from sb3_diffrew.video import TITLE_PX
 
 
 def _has(img: np.ndarray, colour) -> bool:
@@ -61,6 +62,21 @@ def test_evaluate_writes_an_mp4_video_and_train_writes_clips_to_the_run_and_tens
                           "--no-progress", "--no-reference"]) == 0
     frames = imageio.mimread(video, memtest=False)
     assert len(frames) == HighwayConfig().episode_steps and frames[0].shape[2] == 3
+    assert frames[0].shape[0] % 16 == 0 and frames[0].shape[1] % 16 == 0  # what encoders want
+    band = frames[0][:TITLE_PX].astype(int)
+    assert (band.sum(axis=2) < 300).any()  # the title line's dark text on its white band
+
+
+def test_an_evaluation_video_plays_in_real_time_with_the_decision_interval(tmp_path):
+    """A decision every 0.5 s is one frame per 0.5 s: the clip's frame rate is 2, and 30 s of
+    driving is 60 frames."""
+    run = run_train(tmp_path, "ippo", "dr", episodes=1, extra=["--decision-interval", "5"])
+    video = tmp_path / "drive.mp4"
+    assert evaluate.main([str(run), "--trials", "1", "--episodes", "2", "--video", str(video),
+                          "--no-progress", "--no-reference"]) == 0  # 36 s of driving, 30 s kept
+    reader = imageio.get_reader(video)
+    assert reader.get_meta_data()["fps"] == 2
+    assert len(imageio.mimread(video, memtest=False)) == 30 / 0.5
 
 
 @pytest.mark.parametrize("name", ["drive.avi", "no/such/folder/drive.mp4"])
