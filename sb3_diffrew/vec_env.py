@@ -132,27 +132,33 @@ class _RemoteCopy:
 
     def send(self, message) -> None:
         cmd, data = message
-        if cmd == "step":
-            self.conn.send_bytes(STEP + np.asarray(data, dtype=np.int64).tobytes())
-        else:
-            _reply(self.conn, message)
+        try:
+            if cmd == "step":
+                self.conn.send_bytes(STEP + np.asarray(data, dtype=np.int64).tobytes())
+            else:
+                _reply(self.conn, message)
+        except (BrokenPipeError, ConnectionResetError):
+            raise self._died() from None
 
     def recv(self) -> SeatStep:
         try:
             out = pickle.loads(self.conn.recv_bytes())
-        except EOFError:
-            raise RuntimeError(f"env worker {self.process.pid} died (exit code "
-                               f"{self.process.exitcode})") from None
+        except (EOFError, ConnectionResetError):
+            raise self._died() from None
         if isinstance(out, tuple):
             if out[0] == "reward_error":
                 raise RewardError(out[1])
             raise RuntimeError(f"env worker {self.process.pid} failed:\n{out[1]}")
         return out
 
+    def _died(self) -> RuntimeError:
+        self.process.join(timeout=1)
+        return RuntimeError(f"env worker {self.process.pid} died (exit code {self.process.exitcode})")
+
     def close(self) -> None:
         try:
             self.send(("close", None))
-        except (BrokenPipeError, OSError):
+        except (BrokenPipeError, OSError, RuntimeError):
             pass
         self.process.join(timeout=10)
         if self.process.is_alive():

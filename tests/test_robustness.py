@@ -3,6 +3,7 @@ nothing hangs, nothing from a run folder is executed, and no row or checkpoint i
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pickle
@@ -614,3 +615,60 @@ def test_a_sweep_log_planted_as_a_link_is_refused_never_appended_through(tmp_pat
     assert victim.read_text() == "precious\n"
     done = LoggedProcess([sys.executable, "-c", "print('ran')"], logs / "fresh.log")
     assert done.wait(30) == 0 and "ran" in (logs / "fresh.log").read_text()
+
+
+def test_sigterm_during_training_writes_a_checkpoint_exits_130_and_resume_goes_on(tmp_path):
+    """SIGTERM (a scheduler, a sweep's Ctrl-C) in the middle of training: a checkpoint is
+    written, the exit code is 130, and --resume continues to the budget."""
+    run = tmp_path / "term"
+    cmd = [sys.executable, "train.py", "--algo", "ippo", "--episodes", "400", "--run-dir", str(tmp_path),
+           "--run-name", "term", "--checkpoint-every", "0", "--eval-every", "0", *TINY, *FAST["ippo"]]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (
+            (run / "progress.csv").exists() and len((run / "progress.csv").read_text().splitlines()) > 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out
+    assert "checkpoint" in out and list((run / "checkpoints").glob("ep_*.safetensors"))
+    done = len(pd.read_csv(run / "progress.csv"))
+    assert train.main(["--resume", str(run), "--episodes", str(done + 2), "--no-progress"]) == 0
+    assert len(pd.read_csv(run / "progress.csv")) == done + 2
+
+
+def test_an_env_worker_that_dies_raises_in_the_learner_instead_of_hanging(tmp_path):
+    """A worker process killed mid-run (out of memory, a crash in SUMO): the learner's next
+    step raises naming the worker, within seconds."""
+    from sb3_diffrew.vec_env import HighwayVecEnv
+
+    venv = HighwayVecEnv(HighwayConfig(penetration=0.5, episode_steps=20), "dr", n_envs=2, n_seats=4)
+    try:
+        venv.reset()
+        venv.step(np.full(venv.num_envs, 4))
+        os.kill(venv.copies[1].process.pid, signal.SIGKILL)
+        venv.copies[1].process.join(timeout=10)
+        start = time.monotonic()
+        with pytest.raises(RuntimeError, match="env worker .* died"):
+            for _ in range(5):
+                venv.step(np.full(venv.num_envs, 4))
+        assert time.monotonic() - start < 30
+    finally:
+        with contextlib.suppress(Exception):
+            venv.close()
+
+
+def test_a_failure_while_setting_up_training_shows_the_original_error(tmp_path, monkeypatch, capsys):
+    """An error before learn() has set its callbacks up: that error, not a failed checkpoint
+    attempt's."""
+    from sb3_diffrew.algos.mappo import MAPPO
+
+    def broken(self, *args, **kwargs):
+        raise ValueError("the original error")
+
+    monkeypatch.setattr(MAPPO, "_setup_learn", broken)
+    argv = ["--algo", "ippo", "--episodes", "2", "--run-dir", str(tmp_path), "--run-name", "setup",
+            "--no-progress", *TINY]
+    with pytest.raises(ValueError, match="the original error"):
+        train.main(argv)
+    assert "checkpoint attempt" not in capsys.readouterr().out
