@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import signal
+import stat
 import time
 import warnings
 from pathlib import Path
@@ -29,6 +31,7 @@ from .callbacks import (
     VideoRecorder,
 )
 from .centering import VecReturnScaling, VecRewardCentering
+from .common.safe_files import UnsafeWrite, open_folder
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .resources import Resources
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
@@ -80,7 +83,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
     env_in_learner = resources.env_in_learner and cfg.vec_env == "seats"
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, env_in_learner=env_in_learner, vec_env=cfg.vec_env)
-    eval_venv = model = None
+    eval_venv = model = tb_fd = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
@@ -104,9 +107,11 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
                                 cfg.seed, device)
         resources.apply(model)  # a setting of the command (command.txt), not of the run
         tb_dir = run_dir / "tb"
-        tb_dir.mkdir(parents=True, exist_ok=True)
+        tb_fd = open_folder(run_dir, "tb")  # never through a link, as every other write
         purge = start_episode + 1 if resume else None  # events after the checkpoint come again
-        model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(str(tb_dir), steps_per_episode, purge)]))
+        model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(held_folder(tb_fd, tb_dir),
+                                                                    steps_per_episode, purge)]))
+        check_event_files(tb_dir)  # a link planted as the event file's own name is refused
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, given), show_progress)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
@@ -130,9 +135,31 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     finally:
         if eval_venv is not None:
             eval_venv.close()
-        if model is not None:
+        if model is not None and getattr(model, "_logger", None) is not None:  # set_logger was reached
             model.logger.close()
+        if tb_fd is not None:
+            os.close(tb_fd)
         venv.close()
+
+
+def held_folder(fd: int, path: Path) -> str:
+    """A path that names the folder open as ``fd`` whatever ``path`` becomes later (Linux's
+    ``/proc/self/fd``): TensorBoard's writer opens its event file by name, following links, so
+    it is given the folder this process holds, not its name; elsewhere ``path`` itself."""
+    held = f"/proc/self/fd/{fd}"
+    return held if os.path.isdir(held) and os.path.samefile(held, path) else str(path)
+
+
+def check_event_files(tb_dir: Path) -> None:
+    """:class:`UnsafeWrite` unless ``tb_dir`` is a folder (not a link) holding only regular
+    files with one name: TensorBoard's writer opens its event file itself, following links, so
+    what it opened is checked once it has (it keeps writing to that file)."""
+    if tb_dir.is_symlink() or not tb_dir.is_dir():
+        raise UnsafeWrite(f"{tb_dir} is a link or not a folder: refusing to write TensorBoard events there")
+    for path in tb_dir.iterdir():
+        info = path.lstat()
+        if stat.S_ISLNK(info.st_mode) or (stat.S_ISREG(info.st_mode) and info.st_nlink > 1):
+            raise UnsafeWrite(f"{path} is a link: refusing to write TensorBoard events through it")
 
 
 def _learn(model, remaining: int, resume, callbacks: list, saver, run_dir: Path, episode_log) -> None:

@@ -672,3 +672,39 @@ def test_a_failure_while_setting_up_training_shows_the_original_error(tmp_path, 
     with pytest.raises(ValueError, match="the original error"):
         train.main(argv)
     assert "checkpoint attempt" not in capsys.readouterr().out
+
+
+def test_tensorboard_events_never_go_through_a_link_planted_in_the_run_folder(tmp_path, monkeypatch, capsys):
+    """``tb/`` made a link elsewhere before the writer opens it: refused (exit 2); ``tb/``
+    swapped for a link while training runs: the events still go to the run's own folder."""
+    from sb3_diffrew import training
+    from sb3_diffrew.algos.mappo import MAPPO
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    argv = ["--algo", "ippo", "--episodes", "2", "--run-dir", str(tmp_path / "runs"), "--run-name", "tb1",
+            "--checkpoint-every", "0", "--eval-every", "0", *TINY, "--set", "episodes_per_update=1",
+            "--set", "batch_size=64"]
+    real_build = training.build_model
+
+    def plant_then_build(*args, **kwargs):
+        (tmp_path / "runs" / "tb1" / "tb").symlink_to(outside, target_is_directory=True)
+        return real_build(*args, **kwargs)
+
+    monkeypatch.setattr(training, "build_model", plant_then_build)
+    assert train.main(argv) == 2
+    assert "refusing to write through it" in capsys.readouterr().err and list(outside.iterdir()) == []
+    monkeypatch.setattr(training, "build_model", real_build)
+
+    run = tmp_path / "runs" / "tb2"
+    real_learn = MAPPO.learn
+
+    def swap_then_learn(self, *args, **kwargs):
+        (run / "tb").rename(run / "tb_real")
+        (run / "tb").symlink_to(outside, target_is_directory=True)
+        return real_learn(self, *args, **kwargs)
+
+    monkeypatch.setattr(MAPPO, "learn", swap_then_learn)
+    assert train.main([*argv[:7], "tb2", *argv[8:]]) == 0
+    assert list(outside.iterdir()) == []
+    assert [p.stat().st_size > 0 for p in (run / "tb_real").iterdir()] == [True]

@@ -122,6 +122,12 @@ def _write_all(fd: int, payload: bytes) -> None:
         view = view[os.write(fd, view):]
 
 
+def open_folder(root: Path, relative: str | Path) -> int:
+    """A descriptor of the folder ``root/relative`` (made where missing), no component followed
+    through a link; :class:`UnsafeWrite` naming it otherwise. The caller closes it."""
+    return _open_dir(Path(root), Path(relative).parts)
+
+
 def open_for_append(root: Path, relative: str | Path) -> int:
     """A descriptor appending to ``root/relative`` (made where missing), opened as
     :func:`write_inside` writes: no component followed through a link, and only a regular file
