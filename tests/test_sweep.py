@@ -132,6 +132,7 @@ def test_running_a_finished_sweep_again_trains_nothing(tiny_sweep):
     assert logs(tiny_sweep) == before  # no train.py or evaluate.py was started
 
 
+@pytest.mark.slow  # ~60 s: two cells of 30 episodes one after the other, a Ctrl-C, a resume
 def test_sweep_stopped_mid_run_resumes_without_redoing_finished_cells(tmp_path):
     args = ["--algos", "ippo", "--rewards", "dr", "gr", "--penetrations", "0.5", "--seeds", "0",
             "--episodes", "30", "--eval-trials", "1", "--eval-episodes", "1", "--cpus-per-run", "1",
