@@ -105,3 +105,33 @@ def test_an_export_carries_the_runs_settings_a_config_and_a_model_card(tmp_path)
     card = (tmp_path / "m.md").read_text()
     assert "library_name: stable-baselines3" in card and "decision_interval=5" in card
     assert "sb3_diffrew.cli.train" in card and "action_masks" in card
+
+
+def test_an_export_loads_and_acts_in_a_process_that_never_imports_this_toolkit(tmp_path):
+    """The .zip needs SB3 and sb3-contrib only: a fresh process outside the clone loads it,
+    acts on saved observations, and never imports ``sb3_diffrew`` or ``envs``; its actions are
+    ours."""
+    import subprocess
+    import sys
+
+    run = run_train(tmp_path, "ippo", "dr", episodes=2)
+    assert export.main([str(run), "--model", "final", "--out", str(tmp_path / "m.zip")]) == 0
+    pairs = observations("ippo", steps=20)
+    obs = np.concatenate([o for o, _ in pairs])
+    masks = np.concatenate([m for _, m in pairs])
+    np.save(tmp_path / "obs.npy", obs)
+    np.save(tmp_path / "masks.npy", masks)
+    script = (
+        "import sys, numpy as np\n"
+        "from sb3_contrib import MaskablePPO\n"
+        "m = MaskablePPO.load('m.zip', device='cpu')\n"
+        "a, _ = m.predict(np.load('obs.npy'), deterministic=True, action_masks=np.load('masks.npy'))\n"
+        "np.save('actions.npy', a)\n"
+        "mine = [k for k in sys.modules if k.split('.')[0] in ('sb3_diffrew', 'envs')]\n"
+        "assert not mine, mine\n")
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    ours, _ = export.stock_model(run, "final")
+    expected, _ = ours.predict(obs, deterministic=True, action_masks=masks)
+    assert np.array_equal(np.load(tmp_path / "actions.npy"), expected)
