@@ -253,19 +253,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"all {len(spec.cells())} cells of {folder} are done; report: "
               f"python -m sb3_diffrew.report {folder}")
         return 0
-    from sb3_diffrew.sweep import record_failures, run_sweep
-
-    try:
-        finished, failures = run_sweep(spec, folder, todo, cpus_per_run, args.address, args.num_cpus,
-                                       args.max_concurrent, args.max_retries, not args.no_progress)
-    except SweepError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\nstopped: every run saved a checkpoint; run the same command to go on", file=sys.stderr)
-        return 130
-    if failures:
-        record_failures(folder, failures)
+    failures = run_cells(args, spec, folder, todo, cpus_per_run,
+                         "every run saved a checkpoint; run the same command to go on")
+    if isinstance(failures, int):
+        return failures
     left = [c for c in spec.cells() if cell_status(folder, spec, c)[0] != "done"]
     print(f"\n{len(spec.cells()) - len(left)}/{len(spec.cells())} cells done in {folder}"
           + (f"; {len(failures)} failed after {args.max_retries} retries (see {folder}/failures.csv)"
@@ -275,22 +266,33 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if failures or left else 0
 
 
-def search_main(args: argparse.Namespace, spec: SweepSpec, folder: Path, cpus_per_run: float) -> int:
+def run_cells(args: argparse.Namespace, spec: SweepSpec, folder: Path, cells: list, cpus_per_run: float,
+              stopped: str, search: tuple | None = None) -> list | int:
+    """``run_sweep`` with the command's handling: the failures (recorded), or the exit code."""
     from sb3_diffrew.sweep import run_sweep
-    from sb3_diffrew.sweep.search import BEST_CONFIG, SEARCH_FILE, record_results
 
     try:
-        _, failures = run_sweep(spec, folder, spec.cells(), cpus_per_run, args.address, args.num_cpus,
-                                args.max_concurrent, args.max_retries, not args.no_progress,
-                                search=(args.space, args.trials))
+        _, failures = run_sweep(spec, folder, cells, cpus_per_run, args.address, args.num_cpus,
+                                args.max_concurrent, args.max_retries, not args.no_progress, search=search)
     except SweepError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("\nstopped: finished trials are kept; run the same command to add trials", file=sys.stderr)
+        print(f"\nstopped: {stopped}", file=sys.stderr)
         return 130
     if failures:
         record_failures(folder, failures)
+    return failures
+
+
+def search_main(args: argparse.Namespace, spec: SweepSpec, folder: Path, cpus_per_run: float) -> int:
+    from sb3_diffrew.sweep.search import BEST_CONFIG, SEARCH_FILE, record_results
+
+    failures = run_cells(args, spec, folder, spec.cells(), cpus_per_run,
+                         "finished trials are kept; run the same command to add trials",
+                         search=(args.space, args.trials))
+    if isinstance(failures, int):
+        return failures
     best = record_results(folder, spec, args.space)
     if best is None:
         print(f"no trial of {folder} finished", file=sys.stderr)
