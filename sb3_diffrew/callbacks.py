@@ -89,9 +89,10 @@ class EpisodeLogger(BaseCallback):
     """Logs every finished episode and shows a progress bar over the episode budget."""
 
     def __init__(self, run_dir: Path, total_episodes: int, start_episode: int,
-                 hyperparams_text: str, show_progress: bool = True) -> None:
+                 hyperparams_text: str, show_progress: bool = True, tracker=None) -> None:
+        """``tracker``: also gets every episode's row (:mod:`sb3_diffrew.trackers`)."""
         super().__init__()
-        self.run_dir = Path(run_dir)
+        self.run_dir, self.tracker = Path(run_dir), tracker
         self.total_episodes = total_episodes
         self.episodes = start_episode
         self.hyperparams_text = hyperparams_text
@@ -161,6 +162,8 @@ class EpisodeLogger(BaseCallback):
             if isinstance(value, (int, float)):
                 w.add_scalar(f"charts/reward_state/{name}", value, ep)
         self._append_csv(row)
+        if self.tracker is not None:
+            self.tracker.log(row, episode)
         self.bar.set_postfix(ret=f"{s['team_return']:.3g}",
                              succ=f"{s['metrics']['success_rate']:.0f}%", refresh=False)
 

@@ -35,6 +35,7 @@ from .common.safe_files import UnsafeWrite, open_folder
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .resources import Resources
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
+from .trackers import open_tracker
 
 EVAL_SEED_OFFSET = 10_000
 
@@ -62,14 +63,15 @@ def _raise_terminate(signum, frame):  # noqa: ARG001
 
 
 def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progress: bool = True,
-          save_replay: bool = False, resources: Resources | None = None) -> Path:
+          save_replay: bool = False, resources: Resources | None = None, track: str | None = None) -> Path:
     """Train (or continue) the run in ``run_dir``; returns the final model's path.
 
     ``resume``: True continues from the newest readable checkpoint (an unreadable one is
     skipped with a warning), a path continues from that checkpoint. Whatever fails after the
     env's workers started, they are closed; a failure inside ``learn()`` first writes a
     checkpoint. ``resources``: threads and where the env copies run (:class:`Resources`; its
-    defaults for ``cfg.algo`` when None), applied here and nowhere else."""
+    defaults for ``cfg.algo`` when None), applied here and nowhere else. ``track``: also log
+    every episode to that tracker (:mod:`sb3_diffrew.trackers`)."""
     resources = resources or Resources.resolve(cfg.algo)
     resources.apply()
     run_dir = Path(run_dir)
@@ -83,7 +85,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     # SuperSuit's vector env runs every copy in a worker; evaluation is always on the seats.
     env_in_learner = resources.env_in_learner and cfg.vec_env == "seats"
     venv = make_training_env(cfg, hp, env_cfg, cfg.n_envs, env_in_learner=env_in_learner, vec_env=cfg.vec_env)
-    eval_venv = model = tb_fd = None
+    eval_venv = model = tb_fd = tracker = None
     centering = unwrap_vec_wrapper(venv, VecRewardCentering)
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
@@ -112,8 +114,9 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         model.set_logger(Logger(str(tb_dir), [NamespacedTensorBoard(held_folder(tb_fd, tb_dir),
                                                                     steps_per_episode, purge)]))
         check_event_files(tb_dir)  # a link planted as the event file's own name is refused
+        tracker = open_tracker(track, run_dir, cfg.to_dict())
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
-                                    hyperparams_markdown(cfg, given), show_progress)
+                                    hyperparams_markdown(cfg, given), show_progress, tracker)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
                                 keep_replay=cfg.algo == "madqn" or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
@@ -139,6 +142,8 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
             model.logger.close()
         if tb_fd is not None:
             os.close(tb_fd)
+        if tracker is not None:
+            tracker.close()
         venv.close()
 
 

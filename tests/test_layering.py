@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FLOORS = {
     "envs": 0, "sb3_diffrew.common": 0, "sb3_diffrew.video": 0, "sb3_diffrew.data": 0,
     "sb3_diffrew.resources": 0, "sb3_diffrew.sources": 0, "sb3_diffrew.pretrained": 0,
-    "sb3_diffrew.configs": 0,
+    "sb3_diffrew.configs": 0, "sb3_diffrew.trackers": 0,
     "sb3_diffrew": 0,  # the package's root: its version only
     "sb3_diffrew.rewards": 1, "sb3_diffrew.metrics": 1, "sb3_diffrew.profiles": 1,
     "sb3_diffrew.episodes": 2,

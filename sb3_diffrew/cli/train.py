@@ -64,6 +64,7 @@ from sb3_diffrew.seats import (
     default_n_seats,
     seat_state_dim,
 )
+from sb3_diffrew.trackers import TRACKERS, check_tracker
 from sb3_diffrew.vec_stack import VEC_ENVS
 
 DEFAULT_EPISODES = RunConfig().episodes  # one default budget, RunConfig's
@@ -148,6 +149,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--save-replay", action="store_true",
                    help="also keep QMIX's replay buffer with checkpoints (MADQN's is always kept)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--track", choices=TRACKERS, default=None,
+                   help="also log every episode to Weights & Biases or MLflow (offline, into the run "
+                        "folder, unless WANDB_MODE / MLFLOW_TRACKING_URI say otherwise)")
     p.add_argument("--config", type=Path, default=None, metavar="YAML",
                    help="start from this file's settings (the keys of a run's config.yaml; "
                         f"flags and --set override it), or a bundled one by name: {', '.join(BUNDLED)}")
@@ -301,7 +305,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
 
 
 RESUME_FLAGS = {"resume", "episodes", "no_progress", "num_threads", "update_threads", "device",
-                "save_replay", "env_in_learner", "print_config"}
+                "save_replay", "env_in_learner", "print_config", "track"}
 
 
 def given_options(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
@@ -373,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
             print(config_text(cfg), end="")
             return 0
         resources = Resources.resolve(cfg.algo, args.num_threads, args.update_threads, args.env_in_learner)
+        check_tracker(args.track)
         from sb3_diffrew.training import resolve_device
 
         resolve_device(cfg.device)
@@ -398,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         resume = args.resume if args.resume.is_file() else True
     try:
         final = train(cfg, run_dir, resume=resume, show_progress=not args.no_progress,
-                      save_replay=args.save_replay, resources=resources)
+                      save_replay=args.save_replay, resources=resources, track=args.track)
     except KeyboardInterrupt:
         return 130
     except (UnsafeOrUnreadableModel, FileNotFoundError, RewardError, TrainingDiverged, UnsafeWrite) as err:
