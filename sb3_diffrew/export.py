@@ -14,7 +14,10 @@
   it: the same Q-network, so the same greedy action wherever every action is legal (stock DQN
   has no masks; pass them yourself where some are not);
 - ``qmix`` (a recurrent agent network and a mixer, not an SB3 policy) has no stock
-  equivalent and is refused.
+  equivalent: ``--format qmix-agent --out agent.safetensors`` writes its agent network (the
+  mixer only learning needs) as safetensors with its sizes in the metadata, and
+  ``examples/qmix_agent.py`` acts with it on NumPy and safetensors alone (tested to take our
+  greedy actions).
 
 The ``.zip`` holds the run's own hyperparameters (gamma per decision, the rollout and update
 intervals of its schedule); beside it go the run's ``config.yaml`` (``<name>.config.yaml``:
@@ -104,18 +107,54 @@ class _Spaces(gym.Env):
         self.observation_space, self.action_space = observation_space, action_space
 
 
+def qmix_agent_tensors(run: Path, model_name: str = "best") -> tuple[dict, dict[str, str]]:
+    """(the agent network's float32 arrays, their metadata) of a QMIX run's ``best`` or ``final``."""
+    cfg = load_config(run)
+    validate_loaded(cfg, run)
+    if cfg.algo != "qmix":
+        raise ValueError(f"{run} is a {cfg.algo} run: --format qmix-agent exports QMIX's agent network "
+                         "(use --format sb3)")
+    path = named_model(run, model_name)
+    if path is None:
+        raise CheckpointError(f"{run} has no {model_name}.safetensors")
+    venv, ours = open_model(cfg, path)
+    venv.close()
+    policy = ours.policy
+    arrays = {k: v.detach().cpu().numpy().astype("float32") for k, v in policy.agent.state_dict().items()}
+    meta = {"format": "sb3-diffrew qmix agent 1", "obs_dim": str(policy.obs_dim),
+            "n_actions": str(policy.n_actions), "seats": str(policy.n_agents),
+            "hidden_dim": str(policy.hidden_dim), "seat_id": "true" if policy.seat_id else "false",
+            "run": run.name, "model": model_name}
+    return arrays, meta
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sb3_diffrew.export", description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path, help="a run folder")
     p.add_argument("--model", choices=("best", "final"), default="best")
-    p.add_argument("--format", choices=("sb3",), default="sb3", help="the output format: SB3's .zip")
-    p.add_argument("--out", type=Path, required=True, help="the .zip to write")
+    p.add_argument("--format", choices=("sb3", "qmix-agent"), default="sb3",
+                   help="sb3: SB3's .zip; qmix-agent: a QMIX run's agent network as .safetensors")
+    p.add_argument("--out", type=Path, required=True, help="the file to write")
     args = p.parse_args(argv)
-    if args.out.suffix != ".zip":
-        p.error(f"--out {args.out}: the file name must end in .zip")
+    suffix = ".safetensors" if args.format == "qmix-agent" else ".zip"
+    if args.out.suffix != suffix:
+        p.error(f"--out {args.out}: the file name must end in {suffix} for --format {args.format}")
     if not args.out.resolve().parent.is_dir():
         p.error(f"--out {args.out}: folder {args.out.parent} does not exist")
     th.set_num_threads(1)
+    if args.format == "qmix-agent":
+        from safetensors.numpy import save_file
+
+        try:
+            check_no_symlinks(args.run)
+            arrays, meta = qmix_agent_tensors(args.run, args.model)
+        except (ValueError, FileNotFoundError) as err:
+            p.error(str(err))
+        save_file(arrays, str(args.out), metadata=meta)
+        config, card = write_card(args.run, args.model, args.out, "QmixAgent")
+        print(f"wrote {args.out} (QMIX's agent network; act with examples/qmix_agent.py), "
+              f"{config} and {card}")
+        return 0
     try:
         check_no_symlinks(args.run)
         _, stock = stock_model(args.run, args.model)
@@ -147,15 +186,21 @@ def write_card(run: Path, model_name: str, out: Path, stock_class: str) -> tuple
         f"Not evaluated yet: `sb3-diffrew evaluate {run}`.\n"
     masks = ("Give `action_masks` (9 booleans per CAV: the env's `infos[agent]['action_mask']`) to "
              "`predict`: the policy was trained on masked actions." if stock_class == "MaskablePPO" else
+             "Act with `examples/qmix_agent.py` (NumPy and safetensors only): `QmixAgent(path).act(obs, "
+             "masks)` per decision for the VecEnv's seats, with the masks (an empty seat has one legal "
+             "action); it keeps each seat's GRU memory." if stock_class == "QmixAgent" else
              "Stock DQN has no masks: where a lane change is illegal (off the road, or a vehicle within "
              "the gap), mask it yourself (take the arg-max over legal actions of `q_net`).")
     if cfg.algo == "mappo":
         masks += (" The critic is not exported: MAPPO's centralised critic read the global state, "
                   "which this policy's input does not hold, so its value head is zero (an actor for "
                   "acting; fine-tuning trains a critic from scratch).")
+    file_note = ("the `.safetensors` file holds arrays and sizes only (no code runs on loading)."
+                 if stock_class == "QmixAgent" else
+                 "the `.zip` is SB3's own format (pickled code runs on loading: load only files you trust).")
     card = out.with_name(f"{out.stem}.md")
     card.write_text(f"""---
-library_name: stable-baselines3
+library_name: {"sb3-diffrew" if stock_class == "QmixAgent" else "stable-baselines3"}
 tags: [reinforcement-learning, multi-agent, sumo, cooperative-driving, {cfg.algo}, {cfg.reward}]
 ---
 
@@ -180,8 +225,7 @@ One policy shared by every CAV (connected automated vehicle) of the sb3-diffrew 
 ## Limits
 
 Trained on one road, one density and the penetration above; see the toolkit's docs/learning.md
-for how such policies drive elsewhere. Exported by `python -m sb3_diffrew.export`; the `.zip` is
-SB3's own format (pickled code runs on loading: load only files you trust).
+for how such policies drive elsewhere. Exported by `python -m sb3_diffrew.export`; {file_note}
 """)
     return config, card
 

@@ -135,3 +135,45 @@ def test_an_export_loads_and_acts_in_a_process_that_never_imports_this_toolkit(t
     ours, _ = export.stock_model(run, "final")
     expected, _ = ours.predict(obs, deterministic=True, action_masks=masks)
     assert np.array_equal(np.load(tmp_path / "actions.npy"), expected)
+
+
+def test_a_qmix_agent_export_acts_as_ours_with_numpy_and_safetensors_alone(tmp_path):
+    """``--format qmix-agent``: the agent network as safetensors; ``examples/qmix_agent.py``, in
+    a process that never imports the toolkit or torch, takes our greedy actions decision after
+    decision (its GRU memory and last actions kept as ours are)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sb3_diffrew.evaluation import open_model
+    from sb3_diffrew.run import load_config
+
+    run = run_train(tmp_path, "qmix", "dr", episodes=3)
+    out = tmp_path / "agent.safetensors"
+    assert export.main([str(run), "--model", "final", "--format", "qmix-agent", "--out", str(out)]) == 0
+    assert "examples/qmix_agent.py" in (tmp_path / "agent.md").read_text()
+    venv, ours = open_model(load_config(run), run / "final.safetensors")
+    venv.close()
+    pairs = observations("qmix", steps=60, n_seats=load_config(run).n_seats)
+    state, expected = None, []
+    for obs, masks in pairs:
+        actions, state = ours.predict(obs, state=state, deterministic=True, action_masks=masks)
+        expected.append(actions)
+    np.save(tmp_path / "obs.npy", np.stack([o for o, _ in pairs]))
+    np.save(tmp_path / "masks.npy", np.stack([m for _, m in pairs]))
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    script = (
+        f"import sys; sys.path.insert(0, {str(examples)!r})\n"
+        "import numpy as np\n"
+        "from qmix_agent import QmixAgent\n"
+        "agent = QmixAgent('agent.safetensors')\n"
+        "acts = [agent.act(o, m) for o, m in zip(np.load('obs.npy'), np.load('masks.npy'))]\n"
+        "np.save('actions.npy', np.stack(acts))\n"
+        "mine = [k for k in sys.modules if k.split('.')[0] in ('sb3_diffrew', 'envs', 'torch')]\n"
+        "assert not mine, mine\n")
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    theirs = np.load(tmp_path / "actions.npy")
+    assert np.array_equal(theirs, np.stack(expected))
+    assert len(np.unique(theirs)) > 1  # decisions, not one action everywhere
