@@ -48,7 +48,7 @@ HYPERPARAM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 # Run settings: their 25 slots were all agents (and all in the mixer): 25 seats. At their
-# density 8 seats left ~18 % of CAVs unseated at p = 1.0 (measured, 30 episodes).
+# density 8 seats leave CAVs unseated at p = 1.0 (benchmarks/seat_capacity.py).
 RUN_PROFILES: dict[str, dict[str, Any]] = {"paper": {}, "authors": {"n_seats": 25}}
 
 __all__ = ["PROFILE_NAMES", "ENV_PROFILES", "check_profile", "profile_env", "profile_settings"]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-QMIX_UPDATE_THREADS = 2  # measured 1.3x faster QMIX updates on 2 cores (docs/training.md)
+QMIX_UPDATE_THREADS = 2  # QMIX's updates, which the env copies wait out, gain from a second core (benchmarks/qmix_speed.py)
 
 
 MAX_THREADS = 256  # torch segfaulted at 100000 intra-op threads

@@ -68,8 +68,7 @@ class SeatStep:
     bootstrap_seat: dict[int, int] | None = None  # done seat -> seat whose observation ends it
 
     # A worker pickles one of these per step. The per-seat arrays travel as ONE float32
-    # buffer: ~20 us a step to pickle and unpickle against ~26 for the fields one by one
-    # (benchmarks/step_costs.py).
+    # buffer, cheaper to pickle and unpickle than the fields one by one (benchmarks/step_costs.py).
     def __getstate__(self) -> tuple:
         m = len(self.rewards)
         acted = np.zeros(m, dtype=bool) if self.acted is None else self.acted

@@ -90,7 +90,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     scaling = unwrap_vec_wrapper(venv, VecReturnScaling)
     try:
         # The evaluation worker is forked now, before the model exists: a worker forked later
-        # holds a private copy of the learner's grown heap (~60 MB more, measured).
+        # holds a private copy of the learner's grown heap (benchmarks/memory.py).
         eval_venv = _eval_env(cfg, hp) if cfg.eval_every > 0 or cfg.video_every > 0 else None
         start_episode = 0
         if resume:

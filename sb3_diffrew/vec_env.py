@@ -58,8 +58,8 @@ DEFAULT_SEATS = 8
 def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
     parent_conn.close()
     # Linux's SCHED_BATCH: a worker woken by the learner's message no longer preempts the
-    # learner on its core (a normal-priority policy otherwise); +7 % env steps/s of 4 copies
-    # on 2 cores, measured. Elsewhere the default policy stays.
+    # learner on its core (a normal-priority policy otherwise): faster training with 4 copies
+    # on 2 cores (benchmarks/train_speed.py). Elsewhere the default policy stays.
     if hasattr(os, "sched_setscheduler"):
         try:
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
@@ -90,9 +90,9 @@ def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
         conn.close()
 
 
-# Messages on a worker's pipe: a step is this prefix and the seats' actions as raw int64 (a
-# pickled ("step", array) cost ~7 us to write and ~3 to read); the rest, and every reply, are
-# plain pickles (multiprocessing's own send/recv pickle through a slower ForkingPickler).
+# Messages on a worker's pipe: a step is this prefix and the seats' actions as raw int64 (no
+# pickle on the hot path); the rest, and every reply, are plain pickles (multiprocessing's own
+# send/recv pickle through a slower ForkingPickler).
 STEP = b"step\0\0\0\0"
 
 

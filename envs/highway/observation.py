@@ -64,7 +64,7 @@ def observe(
     ``egos`` are indices into the road lists, ``goals`` the egos' goal indices.
     """
     rows, masks, fronts = [], [], []
-    # Locals, not attribute lookups, in the O(egos x vehicles) loop (measured ~30 % faster).
+    # Locals, not attribute lookups, in the O(egos x vehicles) loop (benchmarks/step_costs.py).
     n, length, obs_range, d_max = len(x), p.length, p.obs_range, p.d_max
     min_gap = p.min_gap if p.min_gap is not None else -1.0
     entry_guard = p.entry_guard

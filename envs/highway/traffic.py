@@ -168,7 +168,7 @@ class SumoTraffic:
                 if lane != self._route_lane[k] and x > route_zone and self._follows_lane_routes:
                     # Route it to the exit its lane feeds, so it never sticks at the road's end.
                     # Only near the end: CAVs make no strategic lane changes, so the route
-                    # matters nowhere else, and setRoute on every lane change costs ~20 us.
+                    # matters nowhere else, and setRoute on every lane change would cost a step's time.
                     veh.setRoute(vid, [ROAD, self._exit_of_lane[lane]])
                     self._route_lane[k] = lane
                 self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]

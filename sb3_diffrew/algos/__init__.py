@@ -23,7 +23,7 @@ ALGO_NAMES = ("mappo", "ippo", "madqn", "qmix")
 PPO_NAMES = ("mappo", "ippo")  # the MAPPO class; the name decides the critic
 
 # foreach: one fused update over all parameter tensors instead of a Python loop over them;
-# bitwise the same result on CPU (checked), ~60 us less per gradient step.
+# bitwise the same result on CPU (checked), and less time per gradient step (benchmarks/step_costs.py).
 RMSPROP = {"optimizer_class": th.optim.RMSprop,
            "optimizer_kwargs": {"alpha": 0.99, "eps": 1e-5, "foreach": True}}
 
