@@ -290,7 +290,7 @@ def setting_notes(rows: list[dict[str, Any]]) -> list[str]:
 
 def table_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """Tables 3-5 layout: one row per run, metrics as mean +- std across trials."""
-    import pandas as pd  # here, not at import: training's greedy evaluation would hold pandas too (benchmarks/memory.py)
+    import pandas as pd  # here, not at import: training's evaluation would hold it (benchmarks/memory.py)
 
     out = []
     for r in rows:

@@ -58,7 +58,7 @@ class MetricsAccumulator:
     def add_step(self, record: dict[str, Any]) -> None:
         road_v = record["road_v"]
         if len(road_v):
-            self.speed_sum += float(road_v.sum()) / len(road_v)  # not np.mean: its per-call overhead, every step (benchmarks/step_costs.py)
+            self.speed_sum += float(road_v.sum()) / len(road_v)  # not np.mean: its call overhead
             self.speed_steps += 1
         n = len(record["slots"])
         if n:

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-QMIX_UPDATE_THREADS = 2  # QMIX's updates, which the env copies wait out, gain from a second core (benchmarks/qmix_speed.py)
+# QMIX's updates, which the env copies wait out, gain from a second core (benchmarks/qmix_speed.py)
+QMIX_UPDATE_THREADS = 2
 
 
 MAX_THREADS = 256  # torch segfaulted at 100000 intra-op threads
