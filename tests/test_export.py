@@ -28,6 +28,18 @@ def observations(algo: str, steps: int = 60, n_seats: int = 8):
     return out
 
 
+def run_alone(script: str, folder, never=("sb3_diffrew", "envs")) -> None:
+    """Run ``script`` in a fresh Python in ``folder``; it fails if it imported any of ``never``."""
+    import subprocess
+    import sys
+
+    check = (f"\nimport sys\nmine = [k for k in sys.modules if k.split('.')[0] in {tuple(never)!r}]\n"
+             "assert not mine, mine\n")
+    done = subprocess.run([sys.executable, "-c", script + check], cwd=folder, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+
+
 def test_an_exported_ippo_model_loads_in_maskable_ppo_and_acts_as_ours(tmp_path):
     from sb3_contrib import MaskablePPO
 
@@ -111,8 +123,6 @@ def test_an_export_loads_and_acts_in_a_process_that_never_imports_this_toolkit(t
     """The .zip needs SB3 and sb3-contrib only: a fresh process outside the clone loads it,
     acts on saved observations, and never imports ``sb3_diffrew`` or ``envs``; its actions are
     ours."""
-    import subprocess
-    import sys
 
     run = run_train(tmp_path, "ippo", "dr", episodes=2)
     assert export.main([str(run), "--model", "final", "--out", str(tmp_path / "m.zip")]) == 0
@@ -126,12 +136,8 @@ def test_an_export_loads_and_acts_in_a_process_that_never_imports_this_toolkit(t
         "from sb3_contrib import MaskablePPO\n"
         "m = MaskablePPO.load('m.zip', device='cpu')\n"
         "a, _ = m.predict(np.load('obs.npy'), deterministic=True, action_masks=np.load('masks.npy'))\n"
-        "np.save('actions.npy', a)\n"
-        "mine = [k for k in sys.modules if k.split('.')[0] in ('sb3_diffrew', 'envs')]\n"
-        "assert not mine, mine\n")
-    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr
+        "np.save('actions.npy', a)\n")
+    run_alone(script, tmp_path)
     ours, _ = export.stock_model(run, "final")
     expected, _ = ours.predict(obs, deterministic=True, action_masks=masks)
     assert np.array_equal(np.load(tmp_path / "actions.npy"), expected)
@@ -141,8 +147,6 @@ def test_a_qmix_agent_export_acts_as_ours_with_numpy_and_safetensors_alone(tmp_p
     """``--format qmix-agent``: the agent network as safetensors; ``examples/qmix_agent.py``, in
     a process that never imports the toolkit or torch, takes our greedy actions decision after
     decision (its GRU memory and last actions kept as ours are)."""
-    import subprocess
-    import sys
     from pathlib import Path
 
     from sb3_diffrew.evaluation import open_model
@@ -168,12 +172,8 @@ def test_a_qmix_agent_export_acts_as_ours_with_numpy_and_safetensors_alone(tmp_p
         "from qmix_agent import QmixAgent\n"
         "agent = QmixAgent('agent.safetensors')\n"
         "acts = [agent.act(o, m) for o, m in zip(np.load('obs.npy'), np.load('masks.npy'))]\n"
-        "np.save('actions.npy', np.stack(acts))\n"
-        "mine = [k for k in sys.modules if k.split('.')[0] in ('sb3_diffrew', 'envs', 'torch')]\n"
-        "assert not mine, mine\n")
-    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr
+        "np.save('actions.npy', np.stack(acts))\n")
+    run_alone(script, tmp_path, never=("sb3_diffrew", "envs", "torch"))
     theirs = np.load(tmp_path / "actions.npy")
     assert np.array_equal(theirs, np.stack(expected))
     assert len(np.unique(theirs)) > 1  # decisions, not one action everywhere
