@@ -13,7 +13,7 @@
 - ``madqn`` runs become SB3 ``DQN`` on the observation without the mask our MADQN carries in
   it: the same Q-network, so the same greedy action wherever every action is legal (stock DQN
   has no masks; pass them yourself where some are not);
-- ``qmix`` (a recurrent agent network and a mixer, not an SB3 policy) has no stock
+- ``qmix`` and ``vdn`` (a recurrent agent network and a mixer, not an SB3 policy) have no stock
   equivalent: ``--format qmix-agent --out agent.safetensors`` writes its agent network (the
   mixer only learning needs) as safetensors with its sizes in the metadata, and
   ``examples/qmix_agent.py`` acts with it on NumPy and safetensors alone (tested to take our
@@ -38,11 +38,12 @@ import gymnasium as gym
 import torch as th
 from gymnasium import spaces
 
-from .algos import RMSPROP, default_hyperparams, per_decision, resolved_schedule
+from .algos import RMSPROP, default_hyperparams, entry, per_decision, resolved_schedule
 from .evaluation import CheckpointError, open_model
 from .run import check_no_symlinks, load_config, named_model, validate_loaded
 
-EXPORTABLE = ("ippo", "mappo", "madqn")
+# the stock SB3 models a registry entry's ``stock_export`` may name
+STOCK = ("maskable_ppo", "maskable_ppo_actor", "dqn")
 
 
 def stock_model(run: Path, model_name: str = "best"):
@@ -52,9 +53,12 @@ def stock_model(run: Path, model_name: str = "best"):
 
     cfg = load_config(run)
     validate_loaded(cfg, run)
-    if cfg.algo not in EXPORTABLE:
-        raise ValueError(f"{run} is a {cfg.algo} run: only {EXPORTABLE} have a stock SB3 equivalent "
-                         "(QMIX's recurrent agents and mixer are this toolkit's own)")
+    stock_kind = entry(cfg.algo).stock_export
+    if stock_kind is None:
+        raise ValueError(f"{run} is a {cfg.algo} run: only {exportable()} have a stock SB3 equivalent "
+                         f"({cfg.algo}'s networks are this toolkit's own"
+                         + ("; --format qmix-agent exports its agent network)" if entry(cfg.algo).agent_export
+                            else ")"))
     path = named_model(run, model_name)
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
@@ -64,9 +68,9 @@ def stock_model(run: Path, model_name: str = "best"):
     venv, ours = open_model(cfg, path)
     venv.close()
     kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
-    if cfg.algo in ("ippo", "mappo"):
+    if stock_kind in ("maskable_ppo", "maskable_ppo_actor"):
         obs_space = ours.observation_space
-        if cfg.algo == "mappo":  # the actor's part: the CAV's own observation
+        if stock_kind == "maskable_ppo_actor":  # the actor's part: the CAV's own observation
             actor_dim = ours.policy.actor_dim
             obs_space = spaces.Box(-float("inf"), float("inf"), (actor_dim,), dtype=obs_space.dtype)
         stock = MaskablePPO("MlpPolicy", _Spaces(obs_space, ours.action_space),
@@ -75,7 +79,7 @@ def stock_model(run: Path, model_name: str = "best"):
                             n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
                             ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
                             policy_kwargs=kwargs, device="cpu")
-        if cfg.algo == "ippo":
+        if stock_kind == "maskable_ppo":
             stock.policy.load_state_dict(ours.policy.state_dict())
         else:  # the actor's layers; the value head zeroed (the central critic is not exported)
             stock.policy.mlp_extractor.policy_net.load_state_dict(
@@ -100,6 +104,14 @@ def stock_model(run: Path, model_name: str = "best"):
     return ours, stock
 
 
+def exportable(agent: bool = False) -> tuple[str, ...]:
+    """The algorithms with a stock SB3 equivalent (``agent``: with an agent network to export)."""
+    from .algos import algo_names
+
+    return tuple(n for n in algo_names()
+                 if (entry(n).agent_export if agent else entry(n).stock_export is not None))
+
+
 class _Spaces(gym.Env):
     """Just the spaces SB3 needs to build a model: never reset or stepped."""
 
@@ -111,9 +123,9 @@ def qmix_agent_tensors(run: Path, model_name: str = "best") -> tuple[dict, dict[
     """(the agent network's float32 arrays, their metadata) of a QMIX run's ``best`` or ``final``."""
     cfg = load_config(run)
     validate_loaded(cfg, run)
-    if cfg.algo != "qmix":
-        raise ValueError(f"{run} is a {cfg.algo} run: --format qmix-agent exports QMIX's agent network "
-                         "(use --format sb3)")
+    if not entry(cfg.algo).agent_export:
+        raise ValueError(f"{run} is a {cfg.algo} run: --format qmix-agent exports the recurrent agent "
+                         f"network of {exportable(agent=True)} runs (use --format sb3)")
     path = named_model(run, model_name)
     if path is None:
         raise CheckpointError(f"{run} has no {model_name}.safetensors")
@@ -191,7 +203,7 @@ def write_card(run: Path, model_name: str, out: Path, stock_class: str) -> tuple
              "action); it keeps each seat's GRU memory." if stock_class == "QmixAgent" else
              "Stock DQN has no masks: where a lane change is illegal (off the road, or a vehicle within "
              "the gap), mask it yourself (take the arg-max over legal actions of `q_net`).")
-    if cfg.algo == "mappo":
+    if entry(cfg.algo).stock_export == "maskable_ppo_actor":
         masks += (" The critic is not exported: MAPPO's centralised critic read the global state, "
                   "which this policy's input does not hold, so its value head is zero (an actor for "
                   "acting; fine-tuning trains a critic from scratch).")

@@ -35,17 +35,8 @@ REWARD_PROFILES: dict[str, dict[str, Any]] = {
     },
 }
 
-HYPERPARAM_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
-    "paper": {},
-    "authors": {
-        "qmix": {"learning_rate": 5e-4, "gamma": 0.99, "batch_size": 4, "buffer_size": 5000,
-                 "learning_starts_episodes": 4, "target_update_episodes": 200,
-                 "epsilon_schedule": "linear",
-                 "epsilon_anneal_episodes": 276,  # 50,000 env steps of 181
-                 "local_q_l1": 0.1},
-        # MAPPO and MADQN are not in their repository: the paper's Table 2 values stay.
-    },
-}
+# Hyperparameters a profile sets are in each algorithm's registry entry (``profiles``): the
+# authors' QMIX settings; MAPPO and MADQN are not in their repository, so Table 2 stays.
 
 # Run settings: their 25 slots were all agents (and all in the mixer): 25 seats. At their
 # density 8 seats leave CAVs unseated at p = 1.0 (benchmarks/seat_capacity.py).
@@ -54,8 +45,8 @@ RUN_PROFILES: dict[str, dict[str, Any]] = {"paper": {}, "authors": {"n_seats": 2
 __all__ = ["PROFILE_NAMES", "ENV_PROFILES", "check_profile", "profile_env", "profile_settings"]
 
 
-def profile_settings(name: str, algo: str) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
-    """(env fields, reward fields, hyperparameters) that profile ``name`` sets for ``algo``."""
+def profile_settings(name: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(env fields, reward fields) that profile ``name`` sets (its hyperparameters:
+    ``sb3_diffrew.algos.profile_hyperparams``)."""
     check_profile(name)
-    return (dict(ENV_PROFILES[name]), dict(REWARD_PROFILES[name]),
-            dict(HYPERPARAM_PROFILES[name].get(algo, {})))
+    return dict(ENV_PROFILES[name]), dict(REWARD_PROFILES[name])

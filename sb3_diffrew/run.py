@@ -48,12 +48,14 @@ def check_seed(seed: int, flag: str = "--seed") -> None:
 def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
     """A config.yaml read back gets the checks a command line gets (it may come from anyone):
     ValueError naming the file, the value and what is allowed."""
-    from .algos import ALGO_NAMES, check_hyperparams, check_vec_env
+    from .algos import check_hyperparams, check_vec_env, entry
     from .rewards import check_reward, check_reward_origin
 
     where = str(Path(run_dir) / CONFIG_FILE)
-    if cfg.algo not in ALGO_NAMES:
-        raise ValueError(f"{where}: algo={cfg.algo!r} is unknown: allowed are {ALGO_NAMES}")
+    try:
+        entry(cfg.algo)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
     try:
         check_reward_origin(cfg.reward, run_dir)  # never code that came with the folder
         check_reward(cfg.reward)  # a user's reward is imported from its recorded path
@@ -80,12 +82,14 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
 
 def check_run_horizon(horizon: str, algo: str, vec_env: str = "seats") -> None:
     """A horizon the algorithm and VecEnv can learn (``RunConfig.horizon``); ValueError if not."""
+    from .algos import entry
     from .seats import check_horizon as check
 
     check(horizon)
-    if algo == "qmix" and horizon != "team":
-        raise ValueError(f"horizon={horizon!r} with qmix: QMIX learns the team's value over the whole "
-                         "episode, so its horizon is team")
+    allowed = entry(algo).horizons
+    if horizon not in allowed:
+        raise ValueError(f"horizon={horizon!r} with {algo}: it learns the team's value over the whole "
+                         f"episode, so its horizon is {' or '.join(allowed)}")
     if vec_env == "supersuit" and horizon != "vehicle":
         raise ValueError(f"horizon={horizon!r} with --vec-env supersuit: a SuperSuit row's rewards stop "
                          "when its vehicle leaves (PettingZoo's recipe), so its horizon is vehicle")
@@ -144,7 +148,7 @@ def check_run_name(name: str) -> None:
 
 @dataclass
 class RunConfig:
-    algo: str = "mappo"
+    algo: str = "mappo"  # sb3_diffrew.algos.DEFAULT_ALGO (tested to agree)
     reward: str = "dr"
     profile: str = "paper"
     seed: int = 0

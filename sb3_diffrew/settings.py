@@ -14,7 +14,7 @@ from typing import Any
 
 from envs.highway.config import HighwayConfig
 
-from .algos import default_hyperparams
+from .algos import default_hyperparams, profile_hyperparams
 from .profiles import RUN_PROFILES, profile_settings
 from .rewards import RewardConfig
 from .run import RunConfig
@@ -28,7 +28,8 @@ NOT_SETTINGS = {"penetration", "sumo_seed", "render_mode", "backend"}  # the cel
 def profile_defaults(cfg: RunConfig) -> dict[str, Any]:
     """The flat ``name: value`` of what a run of ``cfg``'s algorithm, reward, profile and
     penetration resolves to with no other flag."""
-    env_p, reward_p, hp_p = profile_settings(cfg.profile, cfg.algo)
+    env_p, reward_p = profile_settings(cfg.profile)
+    hp_p = profile_hyperparams(cfg.algo, cfg.profile)
     env = HighwayConfig.from_dict({**env_p, "penetration": cfg.env.get("penetration", 0.5)})
     from .seats import default_n_seats
 

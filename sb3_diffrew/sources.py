@@ -1,7 +1,8 @@
 """Where every default of the ``paper`` profile comes from, one entry per setting.
 
 Keys: ``env.<HighwayConfig field>``, ``reward.<RewardConfig field>``, ``run.<RunConfig field>``
-and ``<algo>.<hyperparameter>``. Sources: ``paper`` (its text: Tables 1-2, Eq. 1-29),
+and, in each algorithm's registry entry (``sb3_diffrew.algos.hyperparam_sources``),
+``<algo>.<hyperparameter>``. Sources: ``paper`` (its text: Tables 1-2, Eq. 1-29),
 ``authors`` (their released code, where the paper is silent), ``measured`` (our choice, with
 its measurement in docs/learning.md or docs/vector-layer.md), ``ours`` (a choice the paper and
 their code leave open, not measured), ``library`` (SUMO's, SB3's or EPyMARL's default),
@@ -47,38 +48,10 @@ _RUN = {
     "horizon": "paper", "best_collision_bound": "measured", "seat_order": "beyond",
     "decision_interval": "paper", "video_every": "tooling", "vec_env": "tooling",
 }
-_PPO = {
-    "learning_rate": "paper", "gamma": "paper", "episodes_per_update": "measured", "batch_size": "measured",
-    "n_epochs": "library", "gae_lambda": "library", "clip_range": "library", "ent_coef": "library",
-    "ent_coef_decay_episodes": "beyond", "lr_decay_episodes": "beyond", "vf_coef": "library",
-    "max_grad_norm": "ours", "net_arch": "library", "normalize_reward": "measured",
-}
-_MADQN = {
-    "learning_rate": "paper", "gamma": "paper", "buffer_size": "paper", "batch_size": "paper",
-    "target_update_episodes": "paper", "learning_starts_episodes": "ours", "train_freq_env_steps": "ours",
-    "gradient_steps": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
-    "exploration_initial_eps": "library", "exploration_final_eps": "library",
-    "exploration_fraction": "beyond", "max_grad_norm": "library", "net_arch": "library",
-    "normalize_reward": "beyond",
-}
-_QMIX = {
-    "learning_rate": "paper", "gamma": "paper", "batch_size": "paper", "buffer_size": "paper",
-    "learning_starts_episodes": "ours", "target_update_episodes": "paper", "epsilon_start": "library",
-    "epsilon_finish": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
-    "epsilon_anneal_episodes": "beyond", "hidden_dim": "library", "mixer_embed_dim": "library",
-    "hypernet_dim": "library", "grad_clip": "library", "optimizer": "paper", "rmsprop_alpha": "paper",
-    "rmsprop_eps": "paper", "td_lambda": "library", "double_q": "library", "seat_id": "beyond",
-    "updates_per_episode": "ours", "local_q_l1": "beyond", "zero_state": "beyond",
-    "mix_empty_seats": "beyond", "normalize_reward": "beyond", "mixer": "paper",
-}
-
 SOURCES: dict[str, str] = {
     **{f"env.{k}": v for k, v in _ENV.items()},
     **{f"reward.{k}": v for k, v in _REWARD.items()},
     **{f"run.{k}": v for k, v in _RUN.items()},
-    **{f"{algo}.{k}": v for algo in ("mappo", "ippo") for k, v in _PPO.items()},
-    **{f"madqn.{k}": v for k, v in _MADQN.items()},
-    **{f"qmix.{k}": v for k, v in _QMIX.items()},
 }
 
 

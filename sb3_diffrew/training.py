@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from .algos import (
     build_model,
     default_hyperparams,
+    entry,
     load_model_file,
     make_algo_env,
     per_decision,
@@ -72,7 +73,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
     checkpoint. ``resources``: threads and where the env copies run (:class:`Resources`; its
     defaults for ``cfg.algo`` when None), applied here and nowhere else. ``track``: also log
     every episode to that tracker (:mod:`sb3_diffrew.trackers`)."""
-    resources = resources or Resources.resolve(cfg.algo)
+    resources = resources or Resources.resolve(cfg.algo, updates_default=entry(cfg.algo).update_threads)
     resources.apply()
     run_dir = Path(run_dir)
     env_cfg = cfg.scenario
@@ -118,7 +119,7 @@ def train(cfg: RunConfig, run_dir: Path, resume: bool | Path = False, show_progr
         episode_log = EpisodeLogger(run_dir, cfg.episodes, start_episode,
                                     hyperparams_markdown(cfg, given), show_progress, tracker)
         saver = CheckpointSaver(run_dir, cfg.checkpoint_every, episode_log, centering, scaling,
-                                keep_replay=cfg.algo == "madqn" or save_replay)
+                                keep_replay=entry(cfg.algo).replay_in_checkpoints or save_replay)
         evaluator = GreedyEvaluator(run_dir, eval_venv, cfg.eval_every, cfg.eval_episodes,
                                     episode_log, saver, seed=cfg.seed + EVAL_SEED_OFFSET,
                                     collision_bound=cfg.best_collision_bound)

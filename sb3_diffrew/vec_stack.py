@@ -16,6 +16,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from .common.layout import SeatLayout
+from .rewards import learner_side
 
 OBSERVATION_EXTRAS = (None, "state", "mask")
 
@@ -83,6 +84,7 @@ def masks_in(obs: np.ndarray, n_actions: int) -> np.ndarray:
 
 
 VEC_ENVS = ("seats", "supersuit")
+LEARNER_TRANSFORMS = (None, "centering")  # a reward's learner-side part (rewards.learner_side)
 
 
 def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
@@ -98,9 +100,10 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
     if vec_env == "supersuit" and reads_state:
         raise ValueError(f"--vec-env supersuit carries no global state, which {algo} reads "
                          "(its mixer or critic): use ippo or madqn, or --vec-env seats")
-    if vec_env == "supersuit" and isinstance(reward, str) and reward.lower() == "cr":
-        raise ValueError("--vec-env supersuit cannot center CR over all copies (the seat VecEnv's "
-                         "team_rewards()): use --vec-env seats for CR")
+    if vec_env == "supersuit" and learner_side(reward)[1] is not None:
+        raise ValueError(f"--vec-env supersuit cannot apply {reward}'s learner-side "
+                         f"{learner_side(reward)[1]} over all copies (the seat VecEnv's team_rewards()): "
+                         f"use --vec-env seats for {reward}")
 
 
 def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, observation_extra: str | None,
@@ -114,7 +117,10 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
     check_vec_env(vec_env, algo, reward, reads_state)
     if observation_extra not in OBSERVATION_EXTRAS:
         raise ValueError(f"observation_extra={observation_extra!r}: allowed are {OBSERVATION_EXTRAS}")
-    centered = isinstance(reward, str) and reward.lower() == "cr"
+    env_reward, transform = learner_side(reward)
+    if transform not in LEARNER_TRANSFORMS:
+        raise ValueError(f"reward {reward!r} asks for the learner-side transform {transform!r}: "
+                         f"allowed are {LEARNER_TRANSFORMS}")
     if vec_env == "supersuit":
         if decision_interval != 1 or seat_order != "stable":
             raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not SuperSuit's")
@@ -124,10 +130,10 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
     else:
         from .vec_env import make_vec_env
 
-        venv = make_vec_env(env_config, "gr" if centered else reward, reward_config, n_envs,
+        venv = make_vec_env(env_config, env_reward, reward_config, n_envs,
                             with_state=reads_state, n_seats=n_seats, env_in_learner=env_in_learner,
                             decision_interval=decision_interval, seat_order=seat_order, horizon=horizon)
-    if centered:
+    if transform == "centering":
         from .centering import VecRewardCentering
 
         venv = VecRewardCentering(venv, reward_config, training=training)

@@ -387,10 +387,13 @@ def test_every_default_is_the_papers_or_listed_with_its_source():
     from pathlib import Path
 
     from envs.highway.config import HighwayConfig
-    from sb3_diffrew.algos import ALGO_NAMES, default_hyperparams
+    from sb3_diffrew.algos import ALGO_NAMES, default_hyperparams, hyperparam_sources
     from sb3_diffrew.rewards import RewardConfig
     from sb3_diffrew.run import RunConfig
-    from sb3_diffrew.sources import SOURCE_KINDS, SOURCES, documented_name
+    from sb3_diffrew.sources import SOURCE_KINDS, documented_name
+    from sb3_diffrew.sources import SOURCES as SETTING_SOURCES
+
+    SOURCES = {**SETTING_SOURCES, **hyperparam_sources()}
 
     keys = {f"env.{f.name}" for f in dataclasses.fields(HighwayConfig)}
     keys |= {f"reward.{f.name}" for f in dataclasses.fields(RewardConfig)}

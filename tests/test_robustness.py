@@ -322,14 +322,19 @@ def test_flags_that_cannot_change_a_resumed_run_exit_2(tmp_path, capsys):
 def test_qmix_update_threads_default_does_not_depend_on_the_machine(monkeypatch):
     """The thread count changes float rounding: a default taken from the core count would give
     the same command another run on another machine."""
+    from sb3_diffrew.algos import entry
     from sb3_diffrew.resources import Resources
 
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
-    assert Resources.resolve("qmix").update_threads == 2
-    assert Resources.resolve("ippo").update_threads is None
-    assert Resources.resolve("qmix", update_threads=1).update_threads == 1
-    with pytest.raises(ValueError, match="QMIX's updates only"):
-        Resources.resolve("ippo", update_threads=2)
+
+    def resolve(algo, **kw):
+        return Resources.resolve(algo, updates_default=entry(algo).update_threads, **kw)
+
+    assert resolve("qmix").update_threads == 2 and resolve("vdn").update_threads == 2
+    assert resolve("ippo").update_threads is None
+    assert resolve("qmix", update_threads=1).update_threads == 1
+    with pytest.raises(ValueError, match="QMIX and VDN only"):
+        resolve("ippo", update_threads=2)
 
 
 # --- files from anyone: only regular files, no YAML aliases, bounded ---------------------------

@@ -267,10 +267,10 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores(algo):
     bit for bit."""
     from stable_baselines3.common.callbacks import CallbackList
 
-    from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
+    from sb3_diffrew.algos import build_model, default_hyperparams, make_algo_env
     from sb3_diffrew.pipelining import pipeline_groups
 
-    hp = {**DEFAULTS[algo], "episodes_per_update": 8, "batch_size": 64}
+    hp = {**default_hyperparams(algo), "episodes_per_update": 8, "batch_size": 64}
     buffers = []
     for pipelined in (True, False):
         env = make_algo_env(algo, hp, HighwayConfig(penetration=0.5, episode_steps=45), "cr",
@@ -312,9 +312,9 @@ def test_a_callback_stopping_a_pipelined_rollout_leaves_no_step_in_flight():
     flight, so the VecEnv steps on normally afterwards (nothing stale left in the pipes)."""
     from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
-    from sb3_diffrew.algos import DEFAULTS, build_model, make_algo_env
+    from sb3_diffrew.algos import build_model, default_hyperparams, make_algo_env
 
-    hp = {**DEFAULTS["ippo"], "episodes_per_update": 9, "batch_size": 16}
+    hp = {**default_hyperparams("ippo"), "episodes_per_update": 9, "batch_size": 16}
     env = make_algo_env("ippo", hp, HighwayConfig(penetration=0.5, episode_steps=15), "dr",
                         None, n_envs=3, n_seats=4, env_in_learner=True)
     try:
@@ -334,13 +334,13 @@ def test_rollouts_pipeline_only_through_wrappers_that_keep_or_view_the_observati
     """Reward-only wrappers (return scaling, CR's centering) and the central critic's appended
     global state (it gives a group's observations) let rollouts pipeline; a wrapper that does
     neither makes them go step by step; one copy has nothing to pipeline with."""
-    from sb3_diffrew.algos import DEFAULTS, make_algo_env
+    from sb3_diffrew.algos import default_hyperparams, make_algo_env
     from sb3_diffrew.pipelining import pipeline_groups
 
     cfg = HighwayConfig(penetration=0.5, episode_steps=15)
     for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", True), ("ippo", 2, "cr", True),
                                             ("ippo", 1, "dr", False)):
-        env = make_algo_env(algo, DEFAULTS[algo], cfg, reward, None, n_envs=n_envs, n_seats=4,
+        env = make_algo_env(algo, default_hyperparams(algo), cfg, reward, None, n_envs=n_envs, n_seats=4,
                             env_in_learner=True)
         try:
             assert (pipeline_groups(env) is not None) == pipelined, (algo, n_envs, reward)

@@ -1,139 +1,62 @@
-"""Algorithm registry: names -> classes, with the paper's defaults (Table 2) in SB3 units.
+"""Algorithms: the registry's entries (``registry.py``), each declared by its own module, and
+the functions the rest of the toolkit calls with an algorithm's name.
 
 Budgets, schedules and frequencies are given in EPISODES (180 steps of one env copy) or env
-steps and converted here for the number of env copies, so ``--n-envs`` (a resource) never
-changes what is learned: SB3 counts ``num_timesteps`` in seat-steps (M seats x copies per
-vector step) and its rollout length and ``train_freq`` in vector steps.
+steps and converted by each entry for the number of env copies, so ``--n-envs`` (a resource)
+never changes what is learned: SB3 counts ``num_timesteps`` in seat-steps (M seats x copies
+per vector step) and its rollout length and ``train_freq`` in vector steps.
 
 - ``mappo``: MAPPO (Yu et al.), one shared actor on each seat's observation and a centralised
   critic that also reads the global state; ``ippo``: the same with a decentralised critic
-  (BenchMARL's names).
-- ``madqn``: DQN with one Q-network shared by all seats; ``qmix``: QMIX (``sb3_diffrew.algos.qmix``).
+  (BenchMARL's names) (``mappo.py``);
+- ``madqn``: DQN with one Q-network shared by all seats (``madqn.py``);
+- ``qmix``: QMIX (``qmix/``); ``vdn``: its additive sibling (``vdn.py``, beyond the paper).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
-import torch as th
+from .registry import DEFAULT_ALGO, RANGES, RMSPROP, AlgoEntry, entry, names, paper_names
 
-ALGO_NAMES = ("mappo", "ippo", "madqn", "qmix")
-PPO_NAMES = ("mappo", "ippo")  # the MAPPO class; the name decides the critic
-
-# foreach: one fused update over all parameter tensors instead of a Python loop over them;
-# bitwise the same result on CPU (checked), and less time per gradient step (benchmarks/step_costs.py).
-RMSPROP = {"optimizer_class": th.optim.RMSprop,
-           "optimizer_kwargs": {"alpha": 0.99, "eps": 1e-5, "foreach": True}}
-
-_PPO: dict[str, Any] = {
-        "learning_rate": 3e-4,   # Table 2 (RMSprop)
-        "gamma": 0.98,           # Table 2
-        # episodes (of all copies together) per update: the rollout is this many episodes'
-        # env steps whatever the number of copies (Table 2's "batch size 32 (episodic)" is
-        # QMIX's; for PPO, 4 episodes per update measured best: docs/profiles.md)
-        "episodes_per_update": 4,
-        "batch_size": 256,       # occupied-seat samples per minibatch
-        "n_epochs": 5,
-        "gae_lambda": 0.95,
-        "clip_range": 0.2,
-        "ent_coef": 0.01,
-        "ent_coef_decay_episodes": 0,  # 0: constant; N: linearly to 0 over N episodes (beyond the paper)
-        "lr_decay_episodes": 0,        # the same for the learning rate (beyond the paper)
-        "vf_coef": 0.5,
-        "max_grad_norm": 10.0,
-        "net_arch": [64, 64],
-        # rewards / running std of the return (paper silent; PPO takes off with it within
-        # its budget, not without: docs/learning.md); False gives the raw rewards
-        "normalize_reward": True,
-}
-
-# Table 2: "Exploration Rate Decay 0.998 (linear, episodic)", read as epsilon_k =
-# max(final, initial * 0.998^k) after k finished episodes (docs/profiles.md).
-EPISODIC_DECAY = 0.998
-
-DEFAULTS: dict[str, dict[str, Any]] = {
-    "mappo": dict(_PPO),
-    "ippo": dict(_PPO),
-    "madqn": {
-        "learning_rate": 3e-4,        # Table 2 (RMSprop)
-        "gamma": 0.98,                # Table 2
-        "buffer_size": 100_000,       # Table 2
-        "batch_size": 32,             # Table 2
-        "target_update_episodes": 10.0,  # Table 2
-        "learning_starts_episodes": 2.0,
-        "train_freq_env_steps": 8,    # env steps (of all copies together) per update
-        "gradient_steps": 1,
-        "epsilon_schedule": "episodic",  # or "linear" over exploration_fraction of the budget
-        "epsilon_decay": EPISODIC_DECAY,  # per finished episode (episodic)
-        "exploration_initial_eps": 1.0,
-        "exploration_final_eps": 0.05,
-        "exploration_fraction": 0.5,  # linear: decay over this share of the budget
-        "max_grad_norm": 10.0,
-        "net_arch": [64, 64],
-        # rewards / running std of the return, as PPO's (beyond the paper; False: the raw rewards)
-        "normalize_reward": False,
-    },
-}
+__all__ = ["DEFAULT_ALGO", "RANGES", "RMSPROP", "AlgoEntry", "algo_names", "entry", "paper_names",
+           "default_hyperparams", "check_hyperparams", "resolved_schedule", "build_model", "family", "spec",
+           "make_algo_env",
+           "load_model_file", "algo_class", "per_decision", "copies_of", "replay_bytes", "check_memory",
+           "check_vec_env", "hyperparam_sources", "profile_hyperparams"]
 
 
-# QMIX's keywords that are not hyperparameters of a run.
-_NOT_HYPERPARAMS = {"self", "policy", "env", "dims", "policy_kwargs", "tensorboard_log", "verbose",
-                    "seed", "device", "update_threads", "_init_setup_model"}
+def algo_names() -> tuple[str, ...]:
+    """Every ``--algo`` name."""
+    return names()
+
+
+def __getattr__(name: str):  # ALGO_NAMES as a constant, without importing the modules early
+    if name == "ALGO_NAMES":
+        return names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def default_hyperparams(algo: str) -> dict[str, Any]:
-    if algo == "qmix":  # its typed, documented keywords are the defaults
-        import inspect
-
-        from .qmix import QMIX
-
-        return {name: p.default for name, p in inspect.signature(QMIX.__init__).parameters.items()
-                if name not in _NOT_HYPERPARAMS}
-    return dict(DEFAULTS[algo])
+    return entry(algo).defaults()
 
 
-# (low, high, low inclusive) per hyperparameter name, whatever the algorithm.
-RANGES: dict[str, tuple[float, float, bool]] = {
-    "learning_rate": (0.0, 1.0, False), "gamma": (0.0, 1.0, False), "gae_lambda": (0.0, 1.0, True),
-    "clip_range": (0.0, 10.0, False), "ent_coef": (0.0, 10.0, True), "vf_coef": (0.0, 10.0, True),
-    "max_grad_norm": (0.0, 1e9, False), "grad_clip": (0.0, 1e9, False),
-    "episodes_per_update": (1, 1000, True), "n_epochs": (1, 1e6, True),
-    "batch_size": (2, 1e9, True),  # a one-sample minibatch turns PPO's advantages into NaN
-    "buffer_size": (1, 1e9, True), "target_update_episodes": (0.0, 1e9, False),
-    "learning_starts_episodes": (0.0, 1e9, True), "train_freq_env_steps": (1, 1e9, True),
-    "gradient_steps": (1, 1e9, True), "exploration_initial_eps": (0.0, 1.0, True),
-    "exploration_final_eps": (0.0, 1.0, True), "exploration_fraction": (0.0, 1.0, False),
-    "epsilon_start": (0.0, 1.0, True), "epsilon_finish": (0.0, 1.0, True),
-    "epsilon_anneal_episodes": (1, 1e9, True), "hidden_dim": (1, 1e6, True),
-    "mixer_embed_dim": (1, 1e6, True), "hypernet_dim": (1, 1e6, True),
-    "rmsprop_alpha": (0.0, 1.0, False), "rmsprop_eps": (0.0, 1.0, False),
-    "td_lambda": (0.0, 1.0, True), "updates_per_episode": (1, 1e6, True),
-    "local_q_l1": (0.0, 1e3, True), "epsilon_decay": (0.0, 1.0, False),
-    "ent_coef_decay_episodes": (0, 1e9, True), "lr_decay_episodes": (0, 1e9, True),
-}
-CHOICES: dict[str, tuple[str, ...]] = {
-    "epsilon_schedule": ("episodic", "linear"),
-    "optimizer": ("rmsprop", "adam"),
-    "mixer": ("qmix", "vdn"),
-}
+def profile_hyperparams(algo: str, profile: str) -> dict[str, Any]:
+    """The hyperparameters settings profile ``profile`` sets for ``algo`` (none for ``paper``)."""
+    return dict(entry(algo).profiles.get(profile, {}))
+
+
+def hyperparam_sources() -> dict[str, str]:
+    """``<algo>.<hyperparameter>`` -> where its default comes from (``sb3_diffrew.sources``)."""
+    return {f"{name}.{k}": v for name in names() for k, v in entry(name).sources.items()}
 
 
 def replay_bytes(algo: str, hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int,
                  decisions: int) -> int:
-    """The replay buffer's size in bytes, as it will be allocated (0: no replay buffer). MADQN:
-    SB3's buffer of transitions (observation with its mask, next one, action, reward, done,
-    timeout); QMIX: whole episodes of every seat (``qmix/buffer.py``)."""
-    n_act = 9
-    if algo == "madqn":
-        return int(hp["buffer_size"]) * (2 * 4 * (obs_dim + n_act) + 8 + 3 * 4)
-    if algo == "qmix":
-        steps = decisions + 1
-        per_episode = steps * (n_seats * (4 * obs_dim + n_act + 1) + 4 * state_dim) \
-            + decisions * (8 * n_seats + 3 * 4)
-        return int(hp["buffer_size"]) * per_episode
-    return 0
+    """The replay buffer's size in bytes, as it will be allocated (0: no replay buffer)."""
+    size = entry(algo).replay_bytes
+    return 0 if size is None else size(hp, obs_dim, state_dim, n_seats, decisions)
 
 
 def check_memory(algo: str, hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int,
@@ -155,11 +78,12 @@ def check_memory(algo: str, hp: dict[str, Any], obs_dim: int, state_dim: int, n_
 def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
     """Unknown names, wrong types (by the default's type) and values out of range raise a
     ValueError naming the parameter and what is allowed."""
-    defaults = default_hyperparams(algo)
+    e = entry(algo)
+    defaults = e.defaults()
+    ranges, choices = {**RANGES, **e.ranges}, e.choices
     unknown = set(hp) - set(defaults)
-    if "central_critic" in unknown and algo in PPO_NAMES:
-        raise ValueError("central_critic is chosen by the algorithm's name: --algo mappo "
-                         "(centralised critic) or --algo ippo (decentralised)")
+    for name in sorted(unknown & set(e.retired)):
+        raise ValueError(e.retired[name])
     if unknown:
         raise ValueError(f"unknown {algo} hyperparameters {sorted(unknown)}; "
                          f"allowed are {sorted(defaults)}")
@@ -177,10 +101,10 @@ def check_hyperparams(algo: str, hp: dict[str, Any]) -> None:
             ok = isinstance(value, type(default))
         if not ok:
             raise ValueError(f"{name}={value!r} must be of the type of its default {default!r}")
-        if name in CHOICES and value not in CHOICES[name]:
-            raise ValueError(f"{name}={value!r} is unknown: allowed are {CHOICES[name]}")
-        if name in RANGES:
-            low, high, inclusive = RANGES[name]
+        if name in choices and value not in choices[name]:
+            raise ValueError(f"{name}={value!r} is unknown: allowed are {choices[name]}")
+        if name in ranges:
+            low, high, inclusive = ranges[name]
             if not ((value >= low if inclusive else value > low) and value <= high):
                 bracket = "[" if inclusive else "("
                 raise ValueError(f"{name}={value!r} is out of range: allowed is {bracket}{low}, {high}]")
@@ -209,128 +133,24 @@ def resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs:
 
     The keys without ``per_copy``/``vector`` in their name are the same for any ``n_envs``
     (tested); ``config.yaml`` records the whole dict."""
-    schedule = _resolved_schedule(algo, hp, episode_steps, n_envs)
+    schedule = entry(algo).schedule(hp, episode_steps, n_envs)
     if decision_interval != 1:
         schedule["gamma_per_decision"] = per_decision(hp, decision_interval)["gamma"]
     return schedule
-
-
-def _resolved_schedule(algo: str, hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
-    if algo in PPO_NAMES:
-        env_steps = int(hp["episodes_per_update"]) * episode_steps
-        if env_steps % n_envs:
-            raise ValueError(f"episodes_per_update={hp['episodes_per_update']} ({env_steps} env steps) "
-                             f"cannot be split over {n_envs} env copies: pick --n-envs dividing {env_steps}")
-        return {"episodes_per_update": int(hp["episodes_per_update"]), "env_steps_per_update": env_steps,
-                "epochs_per_update": int(hp["n_epochs"]), "minibatch_seat_samples": int(hp["batch_size"]),
-                "entropy": (f"{hp['ent_coef']:g} -> 0 over {hp['ent_coef_decay_episodes']} episodes"
-                            if hp["ent_coef_decay_episodes"] else f"{hp['ent_coef']:g} constant"),
-                "learning_rate": (f"{hp['learning_rate']:g} -> 0 over {hp['lr_decay_episodes']} episodes"
-                                  if hp["lr_decay_episodes"] else f"{hp['learning_rate']:g} constant"),
-                "rollout_steps_per_copy": env_steps // n_envs}
-    if algo == "madqn":
-        every = int(hp["train_freq_env_steps"])
-        if every % n_envs:
-            raise ValueError(f"train_freq_env_steps={every} cannot be split over {n_envs} env copies: "
-                             f"pick --n-envs dividing {every}, or another train_freq_env_steps")
-        return {"env_steps_per_update": every, "gradient_steps_per_update": int(hp["gradient_steps"]),
-                "batch_transitions": int(hp["batch_size"]),
-                "target_update_episodes": float(hp["target_update_episodes"]),
-                "learning_starts_episodes": float(hp["learning_starts_episodes"]),
-                "exploration": _exploration(hp["epsilon_schedule"], hp["exploration_initial_eps"],
-                                            hp["exploration_final_eps"], hp["epsilon_decay"],
-                                            f"{hp['exploration_fraction']} of the budget"),
-                "train_freq_vector_steps": every // n_envs}
-    if algo == "qmix":
-        return {"updates_per_episode": int(hp["updates_per_episode"]),
-                "batch_episodes": int(hp["batch_size"]),
-                "target_update_episodes": int(hp["target_update_episodes"]),
-                "learning_starts_episodes": int(hp["learning_starts_episodes"]),
-                "exploration": _exploration(hp["epsilon_schedule"], hp["epsilon_start"],
-                                            hp["epsilon_finish"], hp["epsilon_decay"],
-                                            f"{hp['epsilon_anneal_episodes']} episodes")}
-    raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
-
-
-def _exploration(schedule: str, start: float, end: float, decay: float, linear_span: str) -> str:
-    if schedule == "episodic":
-        return f"max({end:g}, {start:g} * {decay:g}^episodes)"
-    return f"linear {start:g} -> {end:g} over {linear_span}"
 
 
 def build_model(algo: str, venv, hp: dict[str, Any], episode_steps: int, n_seats: int,
                 seed: int, device: str):
     """A new model for ``venv`` with hyperparameters ``hp`` (episode units converted for the
     number of env copies in ``venv``, :func:`resolved_schedule`)."""
-    steps_per_episode = episode_steps * n_seats  # seat-steps of one copy's episode
-    schedule = resolved_schedule(algo, hp, episode_steps, copies_of(venv, n_seats))
-    if algo in PPO_NAMES:
-        from .mappo import MAPPO
-
-        policy: Any = "MlpPolicy"
-        policy_kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
-        if algo == "mappo":
-            from .central_critic import CentralCriticPolicy
-
-            policy, policy_kwargs["actor_dim"] = CentralCriticPolicy, venv.actor_dim
-        return MAPPO(
-            policy, venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
-            n_steps=schedule["rollout_steps_per_copy"], batch_size=hp["batch_size"],
-            n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
-            ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
-            ent_coef_decay_episodes=hp["ent_coef_decay_episodes"], lr_decay_episodes=hp["lr_decay_episodes"],
-            episode_seat_steps=steps_per_episode,
-            policy_kwargs=policy_kwargs, seed=seed, device=device, verbose=0)
-    if algo == "madqn":
-        from .madqn import MADQN
-
-        return MADQN(
-            "MlpPolicy", venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
-            buffer_size=hp["buffer_size"], batch_size=hp["batch_size"],
-            # SB3 divides target_update_interval by n_envs (K x copies): this is per episode.
-            target_update_interval=int(hp["target_update_episodes"] * steps_per_episode),
-            learning_starts=int(hp["learning_starts_episodes"] * steps_per_episode),
-            train_freq=schedule["train_freq_vector_steps"], gradient_steps=hp["gradient_steps"],
-            exploration_initial_eps=hp["exploration_initial_eps"],
-            exploration_final_eps=hp["exploration_final_eps"],
-            exploration_fraction=hp["exploration_fraction"],
-            epsilon_schedule=hp["epsilon_schedule"], epsilon_decay=hp["epsilon_decay"],
-            episode_seat_steps=steps_per_episode, max_grad_norm=hp["max_grad_norm"],
-            policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
-            seed=seed, device=device, verbose=0)
-    if algo == "qmix":
-        from .qmix import QMIX
-
-        return QMIX("QMIXPolicy", venv, seed=seed, device=device, **hp)
-    raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
+    e = entry(algo)
+    schedule = e.schedule(hp, episode_steps, copies_of(venv, n_seats))
+    return e.build(venv, hp, schedule, episode_steps, n_seats, seed, device)
 
 
-@dataclass(frozen=True)
-class AlgoSpec:
-    """What the rest of the toolkit needs to know about an algorithm, besides its class."""
-
-    name: str
-    family: str
-    """The model files' algorithm (both PPO variants write MAPPO files)."""
-    reads_state: bool
-    """It reads the global state (QMIX's mixer, MAPPO's central critic)."""
-    observation_extra: str | None
-    """What the vector layer appends to each seat's observation for it
-    (``sb3_diffrew.vec_stack.OBSERVATION_EXTRAS``)."""
-
-
-SPECS: dict[str, AlgoSpec] = {
-    "mappo": AlgoSpec("mappo", "mappo", reads_state=True, observation_extra="state"),
-    "ippo": AlgoSpec("ippo", "mappo", reads_state=False, observation_extra=None),
-    "madqn": AlgoSpec("madqn", "madqn", reads_state=False, observation_extra="mask"),
-    "qmix": AlgoSpec("qmix", "qmix", reads_state=True, observation_extra=None),
-}
-
-
-def spec(algo: str) -> AlgoSpec:
-    if algo not in SPECS:
-        raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
-    return SPECS[algo]
+def spec(algo: str) -> AlgoEntry:
+    """``algo``'s registry entry; ValueError naming the allowed names."""
+    return entry(algo)
 
 
 def check_vec_env(vec_env: str, algo: str, reward) -> None:
@@ -377,16 +197,4 @@ def load_model_file(algo: str, path, venv, hp: dict[str, Any], episode_steps: in
 
 
 def algo_class(algo: str):
-    if algo in PPO_NAMES:
-        from .mappo import MAPPO
-
-        return MAPPO
-    if algo == "madqn":
-        from .madqn import MADQN
-
-        return MADQN
-    if algo == "qmix":
-        from .qmix import QMIX
-
-        return QMIX
-    raise ValueError(f"unknown algo {algo!r}: allowed are {ALGO_NAMES}")
+    return entry(algo).model_class()

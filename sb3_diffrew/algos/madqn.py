@@ -25,6 +25,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 from ..common.masks import active_rows, random_legal_actions
 from ..common.numpy_actor import numpy_actor
 from ..vec_stack import masks_in
+from .registry import RMSPROP, AlgoEntry, exploration_text, register
 
 
 class ObservationPart(BaseFeaturesExtractor):
@@ -169,3 +170,90 @@ class MADQN(DQN):
         if self.replay_buffer.size() > 0:  # none before a CAV decided (sparse traffic, 0 % CAVs)
             super().train(gradient_steps, batch_size)
             self.logger.record("train/replay_size", self.replay_buffer.size())
+
+
+# --- registry entry ---
+
+# Table 2: "Exploration Rate Decay 0.998 (linear, episodic)", read as epsilon_k =
+# max(final, initial * 0.998^k) after k finished episodes (docs/profiles.md).
+EPISODIC_DECAY = 0.998
+
+MADQN_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 3e-4,        # Table 2 (RMSprop)
+    "gamma": 0.98,                # Table 2
+    "buffer_size": 100_000,       # Table 2
+    "batch_size": 32,             # Table 2
+    "target_update_episodes": 10.0,  # Table 2
+    "learning_starts_episodes": 2.0,
+    "train_freq_env_steps": 8,    # env steps (of all copies together) per update
+    "gradient_steps": 1,
+    "epsilon_schedule": "episodic",  # or "linear" over exploration_fraction of the budget
+    "epsilon_decay": EPISODIC_DECAY,  # per finished episode (episodic)
+    "exploration_initial_eps": 1.0,
+    "exploration_final_eps": 0.05,
+    "exploration_fraction": 0.5,  # linear: decay over this share of the budget
+    "max_grad_norm": 10.0,
+    "net_arch": [64, 64],
+    # rewards / running std of the return, as PPO's (beyond the paper; False: the raw rewards)
+    "normalize_reward": False,
+}
+MADQN_SOURCES = {
+    "learning_rate": "paper", "gamma": "paper", "buffer_size": "paper", "batch_size": "paper",
+    "target_update_episodes": "paper", "learning_starts_episodes": "ours", "train_freq_env_steps": "ours",
+    "gradient_steps": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
+    "exploration_initial_eps": "library", "exploration_final_eps": "library",
+    "exploration_fraction": "beyond", "max_grad_norm": "library", "net_arch": "library",
+    "normalize_reward": "beyond",
+}
+
+
+def madqn_schedule(hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
+    every = int(hp["train_freq_env_steps"])
+    if every % n_envs:
+        raise ValueError(f"train_freq_env_steps={every} cannot be split over {n_envs} env copies: "
+                         f"pick --n-envs dividing {every}, or another train_freq_env_steps")
+    return {"env_steps_per_update": every, "gradient_steps_per_update": int(hp["gradient_steps"]),
+            "batch_transitions": int(hp["batch_size"]),
+            "target_update_episodes": float(hp["target_update_episodes"]),
+            "learning_starts_episodes": float(hp["learning_starts_episodes"]),
+            "exploration": exploration_text(hp["epsilon_schedule"], hp["exploration_initial_eps"],
+                                            hp["exploration_final_eps"], hp["epsilon_decay"],
+                                            f"{hp['exploration_fraction']} of the budget"),
+            "train_freq_vector_steps": every // n_envs}
+
+
+def build_madqn(venv, hp: dict[str, Any], schedule: dict[str, Any], episode_steps: int, n_seats: int,
+                seed: int, device: str) -> MADQN:
+    steps_per_episode = episode_steps * n_seats  # seat-steps of one copy's episode
+    return MADQN(
+        "MlpPolicy", venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
+        buffer_size=hp["buffer_size"], batch_size=hp["batch_size"],
+        # SB3 divides target_update_interval by n_envs (K x copies): this is per episode.
+        target_update_interval=int(hp["target_update_episodes"] * steps_per_episode),
+        learning_starts=int(hp["learning_starts_episodes"] * steps_per_episode),
+        train_freq=schedule["train_freq_vector_steps"], gradient_steps=hp["gradient_steps"],
+        exploration_initial_eps=hp["exploration_initial_eps"],
+        exploration_final_eps=hp["exploration_final_eps"],
+        exploration_fraction=hp["exploration_fraction"],
+        epsilon_schedule=hp["epsilon_schedule"], epsilon_decay=hp["epsilon_decay"],
+        episode_seat_steps=steps_per_episode, max_grad_norm=hp["max_grad_norm"],
+        policy_kwargs={"net_arch": list(hp["net_arch"]), **RMSPROP},
+        seed=seed, device=device, verbose=0)
+
+
+def madqn_replay_bytes(hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int, decisions: int,
+                       n_act: int = 9) -> int:
+    """SB3's buffer of transitions: observation with its mask, next one, action, reward, done,
+    timeout."""
+    return int(hp["buffer_size"]) * (2 * 4 * (obs_dim + n_act) + 8 + 3 * 4)
+
+
+register(AlgoEntry(
+    name="madqn", family="madqn", model_class=lambda: MADQN, defaults=lambda: dict(MADQN_DEFAULTS),
+    schedule=madqn_schedule, build=build_madqn, reads_state=False, observation_extra="mask",
+    ranges={"train_freq_env_steps": (1, 1e9, True), "gradient_steps": (1, 1e9, True),
+            "exploration_initial_eps": (0.0, 1.0, True), "exploration_final_eps": (0.0, 1.0, True),
+            "exploration_fraction": (0.0, 1.0, False)},
+    choices={"epsilon_schedule": ("episodic", "linear")}, sources=MADQN_SOURCES,
+    replay_in_checkpoints=True, replay_bytes=madqn_replay_bytes, stock_export="dqn", paper_table=4,
+    doc="MADQN: DQN with one Q-network shared by all seats"))

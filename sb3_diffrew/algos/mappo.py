@@ -11,6 +11,8 @@ and, where the VecEnv allows it, group by group (``sb3_diffrew.pipelining``).
 from __future__ import annotations
 
 from collections.abc import Generator
+from functools import partial
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -26,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from ..common.masks import active_rows
 from ..common.numpy_actor import MASKED_LOGIT, NumpyActorCritic, numpy_actor
 from ..pipelining import GroupStepper
+from .registry import RMSPROP, AlgoEntry, register
 
 
 class ActiveSeatRolloutBuffer(MaskableRolloutBuffer):
@@ -279,3 +282,88 @@ class MAPPO(MaskablePPO):
         rollout_buffer.add(obs, actions.reshape(-1, 1), rewards, episode_starts, values, log_probs,
                            action_masks=action_masks)
         return True
+
+
+# --- registry entries: mappo (central critic) and ippo (decentralised), one class ---
+
+PPO_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 3e-4,   # Table 2 (RMSprop)
+    "gamma": 0.98,           # Table 2
+    # episodes (of all copies together) per update: the rollout is this many episodes'
+    # env steps whatever the number of copies (Table 2's "batch size 32 (episodic)" is
+    # QMIX's; for PPO, 4 episodes per update measured best: docs/profiles.md)
+    "episodes_per_update": 4,
+    "batch_size": 256,       # occupied-seat samples per minibatch
+    "n_epochs": 5,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.01,
+    "ent_coef_decay_episodes": 0,  # 0: constant; N: linearly to 0 over N episodes (beyond the paper)
+    "lr_decay_episodes": 0,        # the same for the learning rate (beyond the paper)
+    "vf_coef": 0.5,
+    "max_grad_norm": 10.0,
+    "net_arch": [64, 64],
+    # rewards / running std of the return (paper silent; PPO takes off with it within
+    # its budget, not without: docs/learning.md); False gives the raw rewards
+    "normalize_reward": True,
+}
+PPO_RANGES = {
+    "gae_lambda": (0.0, 1.0, True), "clip_range": (0.0, 10.0, False), "ent_coef": (0.0, 10.0, True),
+    "vf_coef": (0.0, 10.0, True), "episodes_per_update": (1, 1000, True), "n_epochs": (1, 1e6, True),
+    "ent_coef_decay_episodes": (0, 1e9, True), "lr_decay_episodes": (0, 1e9, True),
+}
+PPO_RETIRED = {"central_critic": "central_critic is chosen by the algorithm's name: --algo mappo "
+                              "(centralised critic) or --algo ippo (decentralised)"}
+PPO_SOURCES = {
+    "learning_rate": "paper", "gamma": "paper", "episodes_per_update": "measured", "batch_size": "measured",
+    "n_epochs": "library", "gae_lambda": "library", "clip_range": "library", "ent_coef": "library",
+    "ent_coef_decay_episodes": "beyond", "lr_decay_episodes": "beyond", "vf_coef": "library",
+    "max_grad_norm": "ours", "net_arch": "library", "normalize_reward": "measured",
+}
+
+
+def ppo_schedule(hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
+    env_steps = int(hp["episodes_per_update"]) * episode_steps
+    if env_steps % n_envs:
+        raise ValueError(f"episodes_per_update={hp['episodes_per_update']} ({env_steps} env steps) "
+                         f"cannot be split over {n_envs} env copies: pick --n-envs dividing {env_steps}")
+    return {"episodes_per_update": int(hp["episodes_per_update"]), "env_steps_per_update": env_steps,
+            "epochs_per_update": int(hp["n_epochs"]), "minibatch_seat_samples": int(hp["batch_size"]),
+            "entropy": (f"{hp['ent_coef']:g} -> 0 over {hp['ent_coef_decay_episodes']} episodes"
+                        if hp["ent_coef_decay_episodes"] else f"{hp['ent_coef']:g} constant"),
+            "learning_rate": (f"{hp['learning_rate']:g} -> 0 over {hp['lr_decay_episodes']} episodes"
+                              if hp["lr_decay_episodes"] else f"{hp['learning_rate']:g} constant"),
+            "rollout_steps_per_copy": env_steps // n_envs}
+
+
+def build_ppo(venv, hp: dict[str, Any], schedule: dict[str, Any], episode_steps: int, n_seats: int,
+              seed: int, device: str, central_critic: bool = False) -> MAPPO:
+    policy: Any = "MlpPolicy"
+    policy_kwargs = {"net_arch": list(hp["net_arch"]), **RMSPROP}
+    if central_critic:
+        from .central_critic import CentralCriticPolicy
+
+        policy, policy_kwargs["actor_dim"] = CentralCriticPolicy, venv.actor_dim
+    return MAPPO(
+        policy, venv, learning_rate=hp["learning_rate"], gamma=hp["gamma"],
+        n_steps=schedule["rollout_steps_per_copy"], batch_size=hp["batch_size"],
+        n_epochs=hp["n_epochs"], gae_lambda=hp["gae_lambda"], clip_range=hp["clip_range"],
+        ent_coef=hp["ent_coef"], vf_coef=hp["vf_coef"], max_grad_norm=hp["max_grad_norm"],
+        ent_coef_decay_episodes=hp["ent_coef_decay_episodes"], lr_decay_episodes=hp["lr_decay_episodes"],
+        episode_seat_steps=episode_steps * n_seats,
+        policy_kwargs=policy_kwargs, seed=seed, device=device, verbose=0)
+
+
+def _ppo_entry(name: str, central_critic: bool, **fields: Any) -> AlgoEntry:
+    return AlgoEntry(
+        name=name, family="mappo", model_class=lambda: MAPPO, defaults=lambda: dict(PPO_DEFAULTS),
+        schedule=ppo_schedule, build=partial(build_ppo, central_critic=central_critic),
+        reads_state=central_critic, observation_extra="state" if central_critic else None,
+        ranges=PPO_RANGES, sources=PPO_SOURCES, retired=PPO_RETIRED, **fields)
+
+
+register(_ppo_entry("mappo", True, stock_export="maskable_ppo_actor", paper_table=5,
+                    doc="MAPPO (Yu et al.): a shared actor and a centralised critic that also reads "
+                        "the global state"))
+register(_ppo_entry("ippo", False, stock_export="maskable_ppo", beside_paper="mappo",
+                    doc="IPPO: MAPPO with a decentralised critic (each seat's own observation)"))

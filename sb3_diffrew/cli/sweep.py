@@ -27,6 +27,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from sb3_diffrew.algos import paper_names
 from sb3_diffrew.cli import train
 from sb3_diffrew.profiles import PROFILE_NAMES
 from sb3_diffrew.run import SAFE_NAME
@@ -46,7 +47,7 @@ from sb3_diffrew.sweep.search import SEARCHERS, parse_space
 PAPER_EPISODES = 50_000  # the paper's budget per run (Table 2)
 PAPER_NODE_CPUS = 64  # the cluster node --dry-run prices the grid on
 
-PAPER_GRID = {"algos": ["qmix", "madqn", "mappo"], "rewards": ["gr", "cr", "dr"],
+PAPER_GRID = {"algos": list(paper_names()), "rewards": ["gr", "cr", "dr"],
               "penetrations": [0.25, 0.5, 0.75, 1.0], "seeds": [0, 1, 2]}
 
 

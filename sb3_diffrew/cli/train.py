@@ -32,6 +32,8 @@ from sb3_diffrew.algos import (
     check_memory,
     check_vec_env,
     default_hyperparams,
+    entry,
+    profile_hyperparams,
     resolved_schedule,
 )
 from sb3_diffrew.common.safe_files import UnsafeWrite, load_yaml_file, load_yaml_text
@@ -74,9 +76,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     run = RunConfig()  # the run settings' defaults live in one place
-    p.add_argument("--algo", choices=ALGO_NAMES, default="mappo",
-                   help="learning algorithm: mappo (centralised critic), ippo (decentralised "
-                        "critic), madqn, qmix")
+    p.add_argument("--algo", choices=ALGO_NAMES, default=run.algo,
+                   help="learning algorithm: " + "; ".join(f"{n}: {entry(n).doc}" for n in ALGO_NAMES))
     p.add_argument("--reward", default="dr",
                    help=f"reward function: {', '.join(sorted(REWARDS))}, or a function of yours as "
                         "module.path:function (called with the step record and the RewardConfig)")
@@ -247,7 +248,8 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
     base = base or {key: {} for key in FILE_SECTIONS}
     overrides = parse_overrides(args.set)
     check_reward(args.reward)  # a user's reward imports now, or exits 2
-    env_profile, reward_profile, hp_profile = profile_settings(args.profile, args.algo)
+    env_profile, reward_profile = profile_settings(args.profile)
+    hp_profile = profile_hyperparams(args.algo, args.profile)
     flags = {k: v for k, v in (("penetration", args.penetration), ("flow_per_lane", args.flow_per_lane))
              if v is not None}
     # defaults < profile < flags and --set. Resolved: every field with its value, defaults
@@ -376,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.print_config:
             print(config_text(cfg), end="")
             return 0
-        resources = Resources.resolve(cfg.algo, args.num_threads, args.update_threads, args.env_in_learner)
+        resources = Resources.resolve(cfg.algo, args.num_threads, args.update_threads, args.env_in_learner,
+                                      entry(cfg.algo).update_threads)
         check_tracker(args.track)
         from sb3_diffrew.training import resolve_device
 

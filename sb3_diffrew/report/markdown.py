@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..algos import entry
 from .collect import Collected
 from .stats import TABLE_METRICS
 
-TABLE_NUMBER = {"qmix": 3, "madqn": 4, "mappo": 5, "ippo": 5}
 HEADERS = {"avg_speed": "Avg. Speed (m/s)", "min_gap": "Min. Gap (m)",
            "lc_per_step": "LC. Freq. (per CAV-step, Eq. 28)", "success_rate": "Succ. Rate (%)",
            "lc_freq": "LC per CAV-min (ours)", "collisions_per_cav": "Collisions per CAV (ours)"}
@@ -55,6 +55,28 @@ def algo_table(cells: pd.DataFrame, grid: pd.DataFrame, algo: str) -> str:
     return "\n".join(lines)
 
 
+def _paper_table(algo: str) -> int | None:
+    e = entry(algo)
+    return e.paper_table if e.paper_table is not None or e.beside_paper is None \
+        else entry(e.beside_paper).paper_table
+
+
+def table_order(algo: str) -> tuple[int, str]:
+    """The paper's tables first (3-5), an algorithm beside one right after it, others last."""
+    number = _paper_table(algo)
+    return (9 if number is None else number, "" if entry(algo).paper_table is not None else algo)
+
+
+def table_title(algo: str) -> str:
+    e = entry(algo)
+    if e.paper_table is not None:
+        return f"Table {e.paper_table}: {algo.upper()}"
+    if e.beside_paper is not None:
+        return (f"Table {_paper_table(algo)}: {algo.upper()} ({algo.upper()} is not in the paper: its rows "
+                f"stand beside the paper's {e.beside_paper.upper()} values)")
+    return f"{algo.upper()} (not in the paper: no paper values beside it)"
+
+
 def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, claims: pd.DataFrame,
            missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], window: int) -> str:
     protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
@@ -87,12 +109,8 @@ def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, clai
         counted = ", ".join(f"{int(totals[v])} {v}" for v in totals.index)
         out += ["", f"Over all claims and cells: {counted}."]
     out += ["", claims.to_markdown(index=False), ""]
-    for algo in sorted(data.grid["algo"].unique(), key=lambda a: TABLE_NUMBER.get(a, 9)):
-        number = TABLE_NUMBER.get(algo)
-        title = f"Table {number}: {algo.upper()}" if number else algo.upper()
-        if algo == "ippo":
-            title += " (IPPO is not in the paper: its rows stand beside the paper's MAPPO values)"
-        out += [f"## {title}", "", algo_table(cells, data.grid, algo), ""]
+    for algo in sorted(data.grid["algo"].unique(), key=table_order):
+        out += [f"## {table_title(algo)}", "", algo_table(cells, data.grid, algo), ""]
     out += ["## DR against GR and CR, per cell and metric", "",
             "The difference of seed means with its 95 % Welch interval and the verdict.", ""]
     out += [comparisons.round(4).to_markdown(index=False) if len(comparisons) else "no cell has DR and "

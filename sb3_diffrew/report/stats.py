@@ -27,7 +27,7 @@ from importlib import resources
 import numpy as np
 import pandas as pd
 
-from ..algos import family
+from ..algos import entry
 from .collect import CELL_KEYS, Collected
 
 # The paper's four columns (its LC. Freq. values fit lane changes per CAV-step, Eq. 28, not its
@@ -42,6 +42,12 @@ def paper_tables() -> pd.DataFrame:
     """The paper's Tables 3-5 (algo, penetration, reward, metric, mean, std), as published."""
     with resources.files("sb3_diffrew.data").joinpath("paper_tables.csv").open() as fh:
         return pd.read_csv(fh)
+
+
+def paper_algo(algo: str) -> str | None:
+    """The paper's algorithm whose values ``algo``'s rows stand beside (None: none)."""
+    e = entry(algo)
+    return algo if e.paper_table is not None else e.beside_paper
 
 
 def seed_values(cell: pd.DataFrame, metric: str) -> np.ndarray:
@@ -99,7 +105,7 @@ def cell_table(data: Collected) -> pd.DataFrame:
                 continue
             values = cell[metric].to_numpy(dtype=float)
             seed_mean, lo, hi = mean_interval(seed_values(cell, metric))
-            key = (family(algo), float(pen), reward, PAPER_METRIC.get(metric, metric))
+            key = (paper_algo(algo), float(pen), reward, PAPER_METRIC.get(metric, metric))
             paper_mean = float(paper.loc[key, "mean"]) if key in paper.index else math.nan
             paper_std = float(paper.loc[key, "std"]) if key in paper.index else math.nan
             per_seed = cell.groupby("seed")[metric].agg(["mean", "std"])

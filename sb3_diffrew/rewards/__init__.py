@@ -104,6 +104,17 @@ def reward_label(reward: str) -> str:
     return reward.partition(":")[2] if is_import_path(reward) else reward
 
 
+def learner_side(reward) -> tuple[str | Callable, str | None]:
+    """(what the env copies compute, the learner-side transform's name or None) for ``reward``
+    under a learner: a built-in reward may move part of itself to the learner side
+    (``TeamRewardWrapper.learner_side``; CR's centering over all copies)."""
+    if isinstance(reward, str) and not is_import_path(reward) and reward.lower() in REWARDS:
+        side = REWARDS[reward.lower()].learner_side
+        if side is not None:
+            return side
+    return reward, None
+
+
 def make_reward_env(env, reward: str | Callable = "dr", config: RewardConfig | None = None):
     """Wrap a highway env with the reward named ``reward`` (``gr``, ``cr``, ``dr``), with a
     callable ``fn(step_record, reward_config) -> float | dict`` of the user's, or with the one
@@ -118,7 +129,7 @@ def make_reward_env(env, reward: str | Callable = "dr", config: RewardConfig | N
 
 __all__ = [
     "REWARDS", "CallableReward", "CenteredReward", "DifferentiatedReward", "GeneralReward",
-    "check_reward", "check_reward_origin", "import_reward", "is_import_path", "reward_label",
+    "check_reward", "check_reward_origin", "import_reward", "is_import_path", "learner_side", "reward_label",
     "RewardCentering", "RewardConfig", "TeamRewardWrapper", "lateral_distance",
     "make_reward_env", "position_reward", "potential", "potential_gradient",
 ]

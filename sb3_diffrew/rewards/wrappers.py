@@ -25,6 +25,10 @@ class TeamRewardWrapper(BaseParallelWrapper):
     """Base class: subclasses implement :meth:`team_reward` (record -> components)."""
 
     name = "base"
+    learner_side: tuple[str, str] | None = None
+    """Under a learner (the VecEnv stack): (the reward the env copies compute instead, the
+    learner-side transform that makes this one from it, ``sb3_diffrew.vec_stack``); None: the
+    env copies compute this reward themselves."""
 
     def __init__(self, env, config: RewardConfig | None = None) -> None:
         super().__init__(env)
@@ -191,6 +195,9 @@ class CenteredReward(GeneralReward):
     """CR: GR minus the centering estimate; component ``centering`` = -r_bar."""
 
     name = "cr"
+    # Under a learner the copies compute GR and one estimate of r_bar over all copies centers it
+    # (the same RewardCentering as here, whose estimate is per env).
+    learner_side = ("gr", "centering")
 
     def __init__(self, env, config: RewardConfig | None = None) -> None:
         super().__init__(env, config)

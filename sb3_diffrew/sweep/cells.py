@@ -15,6 +15,7 @@ from typing import Any
 
 import yaml
 
+from ..algos import entry
 from ..common.safe_files import load_yaml_file, write_inside
 from ..rewards import check_reward_origin, reward_label
 from ..run import check_no_symlinks, load_config, own_eval_dir, protocol_dir
@@ -177,7 +178,7 @@ def update_threads(cpus_per_run: float) -> int:
 def train_command(spec: SweepSpec, cell: Cell, run: Path, cpus_per_run: float = 1.0) -> list[str]:
     # the package's modules, not a clone's files: a sweep runs from an installed package too
     base = [sys.executable, "-m", "sb3_diffrew.cli.train", "--no-progress"]
-    if cell.algo == "qmix":  # never more threads than the run reserved CPUs
+    if entry(cell.algo).update_threads is not None:  # never more threads than the run reserved CPUs
         base += ["--update-threads", str(update_threads(cpus_per_run))]
     if (run / "config.yaml").exists():
         return [*base, "--resume", str(run), "--episodes", str(spec.episodes)]

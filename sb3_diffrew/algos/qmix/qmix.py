@@ -19,6 +19,7 @@ from stable_baselines3.common.policies import BasePolicy
 
 from ...common.masks import random_legal_actions
 from ...common.threads import torch_threads
+from ..registry import AlgoEntry, exploration_text, register
 from .buffer import EpisodeBuffer, EpisodeRecorder
 from .policies import QMIXPolicy, QMIXState
 
@@ -300,3 +301,77 @@ class QMIX(BaseAlgorithm):
         self.logger.record("train/grad_norm", float(grad_norm))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         return loss.item()
+
+
+# --- registry entry ---
+
+# QMIX's keywords that are not hyperparameters of a run.
+NOT_HYPERPARAMS = frozenset({"self", "policy", "env", "dims", "policy_kwargs", "tensorboard_log", "verbose",
+                             "seed", "device", "update_threads", "_init_setup_model"})
+QMIX_RANGES = {
+    "grad_clip": (0.0, 1e9, False), "epsilon_start": (0.0, 1.0, True), "epsilon_finish": (0.0, 1.0, True),
+    "epsilon_anneal_episodes": (1, 1e9, True), "hidden_dim": (1, 1e6, True),
+    "mixer_embed_dim": (1, 1e6, True), "hypernet_dim": (1, 1e6, True), "rmsprop_alpha": (0.0, 1.0, False),
+    "rmsprop_eps": (0.0, 1.0, False), "td_lambda": (0.0, 1.0, True), "updates_per_episode": (1, 1e6, True),
+    "local_q_l1": (0.0, 1e3, True),
+}
+QMIX_CHOICES = {"epsilon_schedule": ("episodic", "linear"), "optimizer": ("rmsprop", "adam"),
+                "mixer": ("qmix", "vdn")}
+QMIX_SOURCES = {
+    "learning_rate": "paper", "gamma": "paper", "batch_size": "paper", "buffer_size": "paper",
+    "learning_starts_episodes": "ours", "target_update_episodes": "paper", "epsilon_start": "library",
+    "epsilon_finish": "library", "epsilon_schedule": "paper", "epsilon_decay": "paper",
+    "epsilon_anneal_episodes": "beyond", "hidden_dim": "library", "mixer_embed_dim": "library",
+    "hypernet_dim": "library", "grad_clip": "library", "optimizer": "paper", "rmsprop_alpha": "paper",
+    "rmsprop_eps": "paper", "td_lambda": "library", "double_q": "library", "seat_id": "beyond",
+    "updates_per_episode": "ours", "local_q_l1": "beyond", "zero_state": "beyond",
+    "mix_empty_seats": "beyond", "normalize_reward": "beyond", "mixer": "paper",
+}
+# their released code's settings (the ``authors`` profile, docs/profiles.md)
+QMIX_AUTHORS = {"learning_rate": 5e-4, "gamma": 0.99, "batch_size": 4, "buffer_size": 5000,
+                "learning_starts_episodes": 4, "target_update_episodes": 200, "epsilon_schedule": "linear",
+                "epsilon_anneal_episodes": 276,  # 50,000 env steps of 181
+                "local_q_l1": 0.1}
+# its updates, which the env copies wait out, gain from a second core (benchmarks/qmix_speed.py);
+# a fixed count, not the machine's, since it changes the float rounding
+UPDATE_THREADS = 2
+
+
+def qmix_defaults() -> dict[str, Any]:
+    """Its typed, documented keywords are the defaults."""
+    import inspect
+
+    return {name: p.default for name, p in inspect.signature(QMIX.__init__).parameters.items()
+            if name not in NOT_HYPERPARAMS}
+
+
+def qmix_schedule(hp: dict[str, Any], episode_steps: int, n_envs: int) -> dict[str, Any]:
+    return {"updates_per_episode": int(hp["updates_per_episode"]),
+            "batch_episodes": int(hp["batch_size"]),
+            "target_update_episodes": int(hp["target_update_episodes"]),
+            "learning_starts_episodes": int(hp["learning_starts_episodes"]),
+            "exploration": exploration_text(hp["epsilon_schedule"], hp["epsilon_start"], hp["epsilon_finish"],
+                                            hp["epsilon_decay"], f"{hp['epsilon_anneal_episodes']} episodes")}
+
+
+def build_qmix(venv, hp: dict[str, Any], schedule: dict[str, Any], episode_steps: int, n_seats: int,
+               seed: int, device: str) -> QMIX:
+    return QMIX("QMIXPolicy", venv, seed=seed, device=device, **hp)
+
+
+def episode_replay_bytes(hp: dict[str, Any], obs_dim: int, state_dim: int, n_seats: int, decisions: int,
+                         n_act: int = 9) -> int:
+    """Whole episodes of every seat (``buffer.py``)."""
+    steps = decisions + 1
+    per_episode = steps * (n_seats * (4 * obs_dim + n_act + 1) + 4 * state_dim) \
+        + decisions * (8 * n_seats + 3 * 4)
+    return int(hp["buffer_size"]) * per_episode
+
+
+QMIX_ENTRY = register(AlgoEntry(
+    name="qmix", family="qmix", model_class=lambda: QMIX, defaults=qmix_defaults, schedule=qmix_schedule,
+    build=build_qmix, reads_state=True, ranges=QMIX_RANGES, choices=QMIX_CHOICES, sources=QMIX_SOURCES,
+    profiles={"authors": QMIX_AUTHORS}, horizons=("team",), update_threads=UPDATE_THREADS,
+    replay_bytes=episode_replay_bytes, agent_export=True, paper_table=3,
+    not_hyperparams=NOT_HYPERPARAMS, doc="QMIX (Rashid et al.): recurrent agents and a monotonic mixer "
+                                         "that reads the global state"))
