@@ -18,7 +18,7 @@ import torch
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos.qmix import QMIX
-from sb3_diffrew.vec_env import make_vec_env
+from sb3_diffrew.vec.vec_env import make_vec_env
 
 
 class TimedQMIX(QMIX):

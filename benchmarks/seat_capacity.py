@@ -2,7 +2,7 @@
 
     python benchmarks/seat_capacity.py [--episodes 300] [--seats 4 6 8 10] [--policy keep]
 
-Runs one env copy through the learner's seat layer (``sb3_diffrew.seats``) and counts CAV
+Runs one env copy through the learner's seat layer (``sb3_diffrew.vec.seats``) and counts CAV
 decisions made while the CAV found no free seat (it then keeps speed and lane). ``keep``
 drives every seated CAV with "keep speed, hold lane"; ``random`` picks uniformly among legal
 actions (slower vehicles stay on the road longer). Also prints the quantiles of seats in use.
@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from envs.highway.config import HighwayConfig
-from sb3_diffrew.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedHighway
 
 
 def measure(n_seats: int, episodes: int, penetration: float, policy: str, seed: int):

@@ -41,7 +41,7 @@ from envs.highway.config import HighwayConfig  # noqa: E402
 from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.mappo import SeatPolicy  # noqa: E402
 from sb3_diffrew.rewards.wrappers import DifferentiatedReward  # noqa: E402
-from sb3_diffrew.seats import SeatedHighway  # noqa: E402
+from sb3_diffrew.vec.seats import SeatedHighway  # noqa: E402
 
 
 def timed(owner, name: str, label: str, acc: Counter) -> None:

@@ -41,7 +41,7 @@ from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
 from sb3_diffrew.algos.qmix import QMIX  # noqa: E402
 from sb3_diffrew.algos.qmix.policies import QMIXPolicy  # noqa: E402
 from sb3_diffrew.common.threads import torch_threads  # noqa: E402
-from sb3_diffrew.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
+from sb3_diffrew.vec.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
 
 PIECES = {
     "mappo": [(SeatPolicy, "rollout_step", "act"), (MAPPO, "train", "update")],

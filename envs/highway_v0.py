@@ -95,7 +95,7 @@ Stepping by slot (beyond PettingZoo)
     ``env.step_slots({slot: action})`` is ``step`` without the per-agent dicts (agent
     ``cav_k`` is slot ``k``): it returns a ``SlotStep`` (acting and live slots, their
     observation and mask rows, exits, the rows of the slots that left) and sets the same
-    ``step_record``. The vector layer (``sb3_diffrew.seats``) steps the env this way;
+    ``step_record``. The vector layer (``sb3_diffrew.vec.seats``) steps the env this way;
     ``step`` is built on it, and a test checks that both give the same run.
 
 Every slot an agent, every step (SuperSuit)

@@ -3,7 +3,7 @@
     python examples/stock_sb3.py --algo maskable_ppo --episodes 40
     python examples/stock_sb3.py --algo dqn --episodes 40
 
-``sb3_diffrew.vec_env.make_vec_env`` builds a real SB3 ``VecEnv``: every CAV seat is one of
+``sb3_diffrew.vec.vec_env.make_vec_env`` builds a real SB3 ``VecEnv``: every CAV seat is one of
 its envs (``num_envs`` = copies x seats), one policy is shared by all of them, rewards are
 the team reward (DR here), and ``action_masks()`` gives the legal actions (sb3-contrib's
 ``MaskablePPO`` finds them). What stock algorithms get that ours do not: empty seats. A seat
@@ -27,7 +27,7 @@ from stable_baselines3 import DQN  # noqa: E402
 
 from envs.highway.config import HighwayConfig  # noqa: E402
 from sb3_diffrew.evaluation import run_episodes  # noqa: E402
-from sb3_diffrew.vec_env import make_vec_env  # noqa: E402
+from sb3_diffrew.vec.vec_env import make_vec_env  # noqa: E402
 
 
 def train(algo: str, episodes: int, seed: int = 0, n_envs: int = 2, n_seats: int = 8, progress: bool = False):

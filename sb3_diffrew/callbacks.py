@@ -23,11 +23,11 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from tqdm import tqdm
 
-from .centering import VecRewardCentering
 from .common.safe_files import write_inside
 from .metrics import METRIC_NAMES
 from .persistence import REPLAY_FILE, save_model, save_replay
 from .run import MODEL_SUFFIX, checkpoint_path, save_sidecar
+from .vec.centering import VecRewardCentering
 
 TB_RENAMES = (("train/", "losses/"), ("rollout/", "charts/"))
 

@@ -37,7 +37,7 @@ from .run import (
     validate_loaded,
 )
 from .settings import setting_id, setting_label
-from .vec_env import make_vec_env
+from .vec.vec_env import make_vec_env
 from .video import write_frames
 
 if TYPE_CHECKING:

@@ -62,7 +62,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
         check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
-        from .seats import check_decision_interval, check_seat_order
+        from .vec.seats import check_decision_interval, check_seat_order
 
         check_decision_interval(cfg.decision_interval, cfg.scenario)
         check_seat_order(cfg.seat_order)
@@ -83,7 +83,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
 def check_run_horizon(horizon: str, algo: str, vec_env: str = "seats") -> None:
     """A horizon the algorithm and VecEnv can learn (``RunConfig.horizon``); ValueError if not."""
     from .algos import entry
-    from .seats import check_horizon as check
+    from .vec.seats import check_horizon as check
 
     check(horizon)
     allowed = entry(algo).horizons
@@ -161,24 +161,24 @@ class RunConfig:
     eval_every: int = 200
     eval_episodes: int = 20
     horizon: str = "team"
-    """What a leaving CAV's return runs to (``sb3_diffrew.seats.HORIZONS``): ``team``, the team's
+    """What a leaving CAV's return runs to (``sb3_diffrew.vec.seats.HORIZONS``): ``team``, the team's
     reward to the team's episode end (the paper's team problem), or ``vehicle``, until it
     leaves. QMIX learns the team's value over the episode: ``team`` only."""
     best_collision_bound: float | None = 0.01
     """``best`` is the most successful training-time evaluation among those with at most this
     many collisions per CAV (none within it: the fewest collisions); None: success alone."""
     seat_order: str = "stable"
-    """How seats follow the CAVs (``sb3_diffrew.seats.SEAT_ORDERS``): ``stable`` or the
+    """How seats follow the CAVs (``sb3_diffrew.vec.seats.SEAT_ORDERS``): ``stable`` or the
     authors' ``position`` (re-sorted every step; looks like a bug, off in every profile)."""
     decision_interval: int = 1
     """Simulation steps per decision of the learner (1: the paper's decision every 0.1 s;
     k > 1: the action's lane change in the first of k steps, its speed action in all of them,
-    beyond the paper; ``sb3_diffrew.seats``)."""
+    beyond the paper; ``sb3_diffrew.vec.seats``)."""
     video_every: int = 0
     """Episodes between greedy clips in ``videos/`` and TensorBoard (0: none)."""
     vec_env: str = "seats"
     """``seats`` (this toolkit's VecEnv) or ``supersuit`` (PettingZoo's SB3 recipe, one row per
-    env slot: ``sb3_diffrew.supersuit_vec``)."""
+    env slot: ``sb3_diffrew.vec.supersuit``)."""
     env: dict[str, Any] = field(default_factory=dict)
     reward_config: dict[str, Any] = field(default_factory=dict)
     hyperparams: dict[str, Any] = field(default_factory=dict)

@@ -31,7 +31,7 @@ def profile_defaults(cfg: RunConfig) -> dict[str, Any]:
     env_p, reward_p = profile_settings(cfg.profile)
     hp_p = profile_hyperparams(cfg.algo, cfg.profile)
     env = HighwayConfig.from_dict({**env_p, "penetration": cfg.env.get("penetration", 0.5)})
-    from .seats import default_n_seats
+    from .vec.seats import default_n_seats
 
     run = RunConfig()
     values: dict[str, Any] = {f"env.{k}": v for k, v in env.to_dict().items()}

@@ -31,12 +31,12 @@ from .callbacks import (
     NamespacedTensorBoard,
     VideoRecorder,
 )
-from .centering import VecReturnScaling, VecRewardCentering
 from .common.safe_files import UnsafeWrite, open_folder
 from .persistence import REPLAY_FILE, UnsafeOrUnreadableModel, load_replay
 from .resources import Resources
 from .run import MODEL_SUFFIX, RunConfig, checkpoints, load_sidecar, named_model, save_config
 from .trackers import open_tracker
+from .vec.centering import VecReturnScaling, VecRewardCentering
 
 EVAL_SEED_OFFSET = 10_000
 

@@ -12,9 +12,9 @@ from test_training import run_train
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import default_hyperparams, make_algo_env
-from sb3_diffrew.centering import VecRewardCentering
 from sb3_diffrew.cli import train
 from sb3_diffrew.rewards import RewardCentering, RewardConfig
+from sb3_diffrew.vec.centering import VecRewardCentering
 
 
 def test_all_copies_feed_one_estimate_in_the_learner():
@@ -126,8 +126,8 @@ def test_return_scaling_gives_sb3s_vecnormalize_rewards_and_statistics():
     terminal observations and running statistics."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from sb3_diffrew.centering import VecReturnScaling
-    from sb3_diffrew.vec_env import make_vec_env
+    from sb3_diffrew.vec.centering import VecReturnScaling
+    from sb3_diffrew.vec.vec_env import make_vec_env
 
     cfg = HighwayConfig(penetration=0.5, episode_steps=40)
     ours = VecReturnScaling(make_vec_env(cfg, "dr", n_envs=1, n_seats=4), gamma=0.98)
@@ -175,7 +175,7 @@ def test_episode_ends_travel_as_data_and_the_centering_never_mutates_the_envs_su
             Probe.seen.append((out[3], self.venv.episode_ends()))
             return out
 
-    from sb3_diffrew.vec_env import make_vec_env
+    from sb3_diffrew.vec.vec_env import make_vec_env
 
     base = make_vec_env(HighwayConfig(penetration=1.0, episode_steps=10), "gr", RewardConfig(), n_envs=1,
                         n_seats=8, env_in_learner=True)

@@ -12,7 +12,7 @@ from envs.highway.highway import HighwayEnv
 from sb3_diffrew.cli import train
 from sb3_diffrew.metrics import MetricsAccumulator
 from sb3_diffrew.rewards import make_reward_env
-from sb3_diffrew.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedHighway
 
 K = 5
 

@@ -9,7 +9,7 @@ import torch as th
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import build_model, default_hyperparams, make_algo_env, per_decision
-from sb3_diffrew.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedHighway
 
 # Entering at full speed, vehicles that keep speed and lane leave within a few hundred steps.
 FAST_EXITS = HighwayConfig(penetration=1.0, warmup_steps=100, depart_speed=None)

@@ -14,10 +14,8 @@ FLOORS = {
     "sb3_diffrew.configs": 0, "sb3_diffrew.trackers": 0,
     "sb3_diffrew": 0,  # the package's root: its version only
     "sb3_diffrew.rewards": 1, "sb3_diffrew.metrics": 1, "sb3_diffrew.profiles": 1,
-    "sb3_diffrew.episodes": 2,
-    "sb3_diffrew.seats": 3, "sb3_diffrew.supersuit_vec": 3, "sb3_diffrew.centering": 3,
-    "sb3_diffrew.vec_env": 4, "sb3_diffrew.persistence": 4,
-    "sb3_diffrew.vec_stack": 5, "sb3_diffrew.pipelining": 5,
+    "sb3_diffrew.vec": 3,  # the vector layer: seats, VecEnvs, centering, the stack, pipelining
+    "sb3_diffrew.persistence": 4,
     "sb3_diffrew.algos": 6,
     "sb3_diffrew.run": 7,
     "sb3_diffrew.settings": 8,

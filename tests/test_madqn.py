@@ -10,7 +10,7 @@ from matrix_game import make_vec
 from stable_baselines3.common.logger import configure
 
 from sb3_diffrew.algos.madqn import MADQN
-from sb3_diffrew.vec_stack import MaskInObservation, masks_in
+from sb3_diffrew.vec.stack import MaskInObservation, masks_in
 
 
 def madqn() -> MADQN:

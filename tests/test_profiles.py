@@ -292,7 +292,7 @@ def real_qmix_batch():
 
     from envs.highway.config import HighwayConfig
     from sb3_diffrew.algos.qmix import QMIX
-    from sb3_diffrew.vec_env import make_vec_env
+    from sb3_diffrew.vec.vec_env import make_vec_env
 
     venv = make_vec_env(HighwayConfig(episode_steps=20, penetration=1.0), "dr", n_seats=4,
                         with_state=True, env_in_learner=True)
@@ -354,7 +354,7 @@ def test_local_q_l1_adds_a_local_head_pulled_towards_zero(real_qmix_batch):
 
 def test_position_seat_order_sorts_the_seats_by_position_every_step():
     from envs.highway.config import HighwayConfig
-    from sb3_diffrew.seats import SeatedHighway
+    from sb3_diffrew.vec.seats import SeatedHighway
 
     env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=150), "dr", n_seats=8,
                         seat_order="position")

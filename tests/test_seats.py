@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import VecFrameStack
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos.mappo import MAPPO
-from sb3_diffrew.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedHighway
 
 
 def drive(env: SeatedHighway, steps: int):
@@ -215,7 +215,7 @@ def test_reordered_rollout_loop_stores_what_sb3_contribs_loop_stores():
     from sb3_contrib import MaskablePPO
     from stable_baselines3.common.callbacks import CallbackList
 
-    from sb3_diffrew.vec_env import make_vec_env
+    from sb3_diffrew.vec.vec_env import make_vec_env
 
     buffers = []
     for loop in (MAPPO.collect_rollouts, MaskablePPO.collect_rollouts):
@@ -268,7 +268,7 @@ def test_pipelined_rollout_stores_what_the_step_by_step_loop_stores(algo):
     from stable_baselines3.common.callbacks import CallbackList
 
     from sb3_diffrew.algos import build_model, default_hyperparams, make_algo_env
-    from sb3_diffrew.pipelining import pipeline_groups
+    from sb3_diffrew.vec.pipelining import pipeline_groups
 
     hp = {**default_hyperparams(algo), "episodes_per_update": 8, "batch_size": 64}
     buffers = []
@@ -335,7 +335,7 @@ def test_rollouts_pipeline_only_through_wrappers_that_keep_or_view_the_observati
     global state (it gives a group's observations) let rollouts pipeline; a wrapper that does
     neither makes them go step by step; one copy has nothing to pipeline with."""
     from sb3_diffrew.algos import default_hyperparams, make_algo_env
-    from sb3_diffrew.pipelining import pipeline_groups
+    from sb3_diffrew.vec.pipelining import pipeline_groups
 
     cfg = HighwayConfig(penetration=0.5, episode_steps=15)
     for algo, n_envs, reward, pipelined in (("mappo", 2, "dr", True), ("ippo", 2, "cr", True),

@@ -13,8 +13,8 @@ from envs import highway_v0
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.cli import evaluate, train
 from sb3_diffrew.rewards import make_reward_env
-from sb3_diffrew.supersuit_vec import make_supersuit_vec_env
-from sb3_diffrew.vec_env import make_vec_env
+from sb3_diffrew.vec.supersuit import make_supersuit_vec_env
+from sb3_diffrew.vec.vec_env import make_vec_env
 
 SHORT = {"warmup_steps": 50, "episode_steps": 40}
 

@@ -10,8 +10,8 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import build_model, default_hyperparams
 from sb3_diffrew.common.masks import active_rows
-from sb3_diffrew.vec_env import make_vec_env
-from sb3_diffrew.vec_stack import MaskInObservation
+from sb3_diffrew.vec.stack import MaskInObservation
+from sb3_diffrew.vec.vec_env import make_vec_env
 
 CFG = HighwayConfig(penetration=1.0, warmup_steps=100)
 
@@ -171,7 +171,7 @@ def test_a_seat_step_crosses_the_pipe_unchanged():
     import pickle
     from multiprocessing.reduction import ForkingPickler
 
-    from sb3_diffrew.seats import SeatedHighway
+    from sb3_diffrew.vec.seats import SeatedHighway
 
     env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr",
                         n_seats=8, with_state=True)

@@ -401,7 +401,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
     def _live_slots(self) -> list[int]:
         return list(self._live)
 
-    # --- what a vector layer reads between steps (the seats: sb3_diffrew.seats) ------------
+    # --- what a vector layer reads between steps (the seats: sb3_diffrew.vec.seats) ------------
     def live_slots(self) -> list[int]:
         """The slots with a CAV on the road now, in slot order."""
         return list(self._live)

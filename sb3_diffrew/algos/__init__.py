@@ -155,7 +155,7 @@ def spec(algo: str) -> AlgoEntry:
 
 def check_vec_env(vec_env: str, algo: str, reward) -> None:
     """ValueError where ``vec_env`` cannot carry what ``algo`` and ``reward`` read."""
-    from ..vec_stack import check_vec_env as check
+    from ..vec.stack import check_vec_env as check
 
     check(vec_env, algo, reward, spec(algo).reads_state)
 
@@ -165,9 +165,9 @@ def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_conf
                   reward_state: dict | None = None, training: bool = True, vec_env: str = "seats",
                   decision_interval: int = 1, seat_order: str = "stable", horizon: str = "team"):
     """The VecEnv stack ``algo`` reads, built by the vector layer from its spec
-    (:func:`sb3_diffrew.vec_stack.build_vec_stack`). Training, training-time evaluation and
+    (:func:`sb3_diffrew.vec.stack.build_vec_stack`). Training, training-time evaluation and
     ``evaluate.py`` all build it here."""
-    from ..vec_stack import build_vec_stack
+    from ..vec.stack import build_vec_stack
 
     s = spec(algo)
     return build_vec_stack(env_config, reward, reward_config, reads_state=s.reads_state,

@@ -2,7 +2,7 @@
 observation and the global state (Yu et al.'s MAPPO; the default MAPPO here is decentralised).
 
 The vector layer appends each env copy's global state to every seat's observation
-(``sb3_diffrew.vec_stack.StateAugmentedVecEnv``); the policy
+(``sb3_diffrew.vec.stack.StateAugmentedVecEnv``); the policy
 splits the input again: the actor reads the first ``actor_dim`` values, the critic all.
 """
 

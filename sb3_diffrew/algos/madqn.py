@@ -24,7 +24,7 @@ from stable_baselines3.dqn.policies import DQNPolicy, QNetwork
 
 from ..common.masks import active_rows, random_legal_actions
 from ..common.numpy_actor import numpy_actor
-from ..vec_stack import masks_in
+from ..vec.stack import masks_in
 from .registry import RMSPROP, AlgoEntry, exploration_text, register
 
 

@@ -5,7 +5,7 @@ MAPPO's also reads the global state (``central_critic.py``). Samples from empty 
 legal action, so no policy gradient) are dropped from the update entirely: they would
 otherwise dilute the advantage normalisation, the entropy bonus and the value loss by the
 share of empty seats. Acting goes through the policy's NumPy mirror (``common.numpy_actor``)
-and, where the VecEnv allows it, group by group (``sb3_diffrew.pipelining``).
+and, where the VecEnv allows it, group by group (``sb3_diffrew.vec.pipelining``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from ..common.masks import active_rows
 from ..common.numpy_actor import MASKED_LOGIT, NumpyActorCritic, numpy_actor
-from ..pipelining import GroupStepper
+from ..vec.pipelining import GroupStepper
 from .registry import RMSPROP, AlgoEntry, register
 
 
@@ -222,7 +222,7 @@ class MAPPO(MaskablePPO):
             yield pending, False
 
     def _pipelined_steps(self, env: VecEnv, stepper: GroupStepper, n_steps: int, use_masking: bool):
-        """``_steps`` with the copies in groups (``sb3_diffrew.pipelining``): the policy acts
+        """``_steps`` with the copies in groups (``sb3_diffrew.vec.pipelining``): the policy acts
         for a group as soon as its copies are back. The same decisions, draws and buffer as
         ``_steps`` (tested)."""
         decision = None  # the step in flight: (obs, episode_starts, actions, values, log_probs, masks)

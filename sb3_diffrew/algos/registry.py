@@ -63,7 +63,7 @@ class AlgoEntry:
     """It reads the global state (QMIX's mixer, MAPPO's central critic)."""
     observation_extra: str | None = None
     """What the vector layer appends to each seat's observation for it
-    (``sb3_diffrew.vec_stack.OBSERVATION_EXTRAS``)."""
+    (``sb3_diffrew.vec.stack.OBSERVATION_EXTRAS``)."""
     ranges: Mapping[str, tuple[float, float, bool]] = field(default_factory=dict)
     """Allowed values of its numeric hyperparameters, besides :data:`RANGES`."""
     choices: Mapping[str, tuple[str, ...]] = field(default_factory=dict)

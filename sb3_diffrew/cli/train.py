@@ -58,7 +58,8 @@ from sb3_diffrew.run import (
     save_config,
     validate_loaded,
 )
-from sb3_diffrew.seats import (
+from sb3_diffrew.trackers import TRACKERS, check_tracker
+from sb3_diffrew.vec.seats import (
     HORIZONS,
     SEAT_ORDERS,
     check_decision_interval,
@@ -66,8 +67,7 @@ from sb3_diffrew.seats import (
     default_n_seats,
     seat_state_dim,
 )
-from sb3_diffrew.trackers import TRACKERS, check_tracker
-from sb3_diffrew.vec_stack import VEC_ENVS
+from sb3_diffrew.vec.stack import VEC_ENVS
 
 DEFAULT_EPISODES = RunConfig().episodes  # one default budget, RunConfig's
 

@@ -27,7 +27,7 @@ class TeamRewardWrapper(BaseParallelWrapper):
     name = "base"
     learner_side: tuple[str, str] | None = None
     """Under a learner (the VecEnv stack): (the reward the env copies compute instead, the
-    learner-side transform that makes this one from it, ``sb3_diffrew.vec_stack``); None: the
+    learner-side transform that makes this one from it, ``sb3_diffrew.vec.stack``); None: the
     env copies compute this reward themselves."""
 
     def __init__(self, env, config: RewardConfig | None = None) -> None:

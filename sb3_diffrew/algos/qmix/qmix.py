@@ -28,7 +28,7 @@ class QMIX(BaseAlgorithm):
     """Value decomposition with a monotonic mixer.
 
     :param policy: ``"QMIXPolicy"`` or the policy class
-    :param env: the seat VecEnv (``sb3_diffrew.vec_env.make_vec_env(..., with_state=True)``);
+    :param env: the seat VecEnv (``sb3_diffrew.vec.vec_env.make_vec_env(..., with_state=True)``);
         it has ``n_seats``, ``state_dim``, ``episode_steps``, ``global_states()`` and
         ``action_masks()``, and ``episode_ends()`` (which copies' episodes ended with the last step)
     :param learning_rate: optimiser step size (Table 2: 3e-4)

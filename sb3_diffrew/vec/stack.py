@@ -1,7 +1,7 @@
 """The VecEnv stack an algorithm reads, built here from what its spec declares it needs.
 
-``build_vec_stack``: the seats (``sb3_diffrew.vec_env``) or SuperSuit's rows
-(``sb3_diffrew.supersuit_vec``); CR's centering over all copies (``sb3_diffrew.centering``);
+``build_vec_stack``: the seats (``sb3_diffrew.vec.vec_env``) or SuperSuit's rows
+(``sb3_diffrew.vec.supersuit``); CR's centering over all copies (``sb3_diffrew.vec.centering``);
 what the algorithm reads beyond a seat's observation, appended to it on the learner side: the
 global state (MAPPO's central critic) or the action mask (MADQN's replay buffer keeps it with
 the next observation); then the return scaling.
@@ -15,8 +15,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from .common.layout import SeatLayout
-from .rewards import learner_side
+from ..common.layout import SeatLayout
+from ..rewards import learner_side
 
 OBSERVATION_EXTRAS = (None, "state", "mask")
 
@@ -36,7 +36,7 @@ class AppendedObservation(VecEnvWrapper):
 
     def group_observations(self, rows: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """The observations of ``rows`` (a group of copies just received, stepped part by
-        part: :mod:`sb3_diffrew.pipelining`) as ``step_wait`` will return them."""
+        part: :mod:`sb3_diffrew.vec.pipelining`) as ``step_wait`` will return them."""
         return np.concatenate([obs, self.extra()[rows]], axis=1, dtype=np.float32)
 
     def reset(self) -> np.ndarray:
@@ -101,9 +101,9 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
         raise ValueError(f"--vec-env supersuit carries no global state, which {algo} reads "
                          "(its mixer or critic): use ippo or madqn, or --vec-env seats")
     if vec_env == "supersuit" and learner_side(reward)[1] is not None:
-        raise ValueError(f"--vec-env supersuit cannot apply {reward}'s learner-side "
+        raise ValueError(f"--vec-env supersuit cannot apply {reward.upper()}'s learner-side "
                          f"{learner_side(reward)[1]} over all copies (the seat VecEnv's team_rewards()): "
-                         f"use --vec-env seats for {reward}")
+                         f"use --vec-env seats for {reward.upper()}")
 
 
 def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, observation_extra: str | None,
@@ -124,7 +124,7 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
     if vec_env == "supersuit":
         if decision_interval != 1 or seat_order != "stable":
             raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not SuperSuit's")
-        from .supersuit_vec import make_supersuit_vec_env
+        from .supersuit import make_supersuit_vec_env
 
         venv = make_supersuit_vec_env(env_config, reward, reward_config, n_envs)
     else:

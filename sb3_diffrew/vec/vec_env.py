@@ -1,7 +1,7 @@
 """The SB3 VecEnv of the highway: ``n_envs`` env copies x ``n_seats`` seats.
 
 SB3 sees ``n_envs * n_seats`` sub-environments: copy c's seat s is index ``c * n_seats + s``
-(see :mod:`sb3_diffrew.seats` for what a seat is). Each copy runs in its own worker process
+(see :mod:`sb3_diffrew.vec.seats` for what a seat is). Each copy runs in its own worker process
 (libsumo allows one simulation per process) and sends, each step, one message of a few small
 arrays over a pipe; the learner builds SB3's per-sub-env ``infos`` only where something
 happened (a done seat, an episode's end). ``env_in_learner=True`` runs copy 0 in this process
@@ -9,8 +9,8 @@ happened (a done seat, an episode's end). ``env_in_learner=True`` runs copy 0 in
 
 Beyond SB3's VecEnv API: ``action_masks()`` (for MaskablePPO and MADQN), ``global_states()``
 (one row per copy, for QMIX's mixer and MAPPO's central critic) and ``team_rewards()`` (for
-CR's learner-side centering, :mod:`sb3_diffrew.centering`). A done seat whose transition ends
-on a teammate's observation (``horizon="team"``, :mod:`sb3_diffrew.seats`) has that teammate's
+CR's learner-side centering, :mod:`sb3_diffrew.vec.centering`). A done seat whose transition ends
+on a teammate's observation (``horizon="team"``, :mod:`sb3_diffrew.vec.seats`) has that teammate's
 row in its info's ``bootstrap_row``, so wrappers that append to observations append the
 teammate's values to the terminal one.
 
@@ -39,9 +39,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 
-from .common.layout import SeatLayout
-from .rewards import RewardConfig
-from .rewards.wrappers import RewardError
+from ..common.layout import SeatLayout
+from ..rewards import RewardConfig
+from ..rewards.wrappers import RewardError
 from .seats import (
     SeatedHighway,
     SeatStep,

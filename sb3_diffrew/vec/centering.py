@@ -17,8 +17,8 @@ import math
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
 
-from .common.layout import SeatLayout
-from .rewards import RewardCentering, RewardConfig
+from ..common.layout import SeatLayout
+from ..rewards import RewardCentering, RewardConfig
 
 
 class VecRewardCentering(VecEnvWrapper):

@@ -29,9 +29,9 @@ from envs.highway.config import HighwayConfig
 from envs.highway.fixed_agents import fixed_agents
 from envs.highway.highway import HighwayEnv
 
-from .common.layout import SeatLayout
+from ..common.layout import SeatLayout
+from ..rewards import RewardConfig, make_reward_env
 from .episodes import EpisodeAccount
-from .rewards import RewardConfig, make_reward_env
 
 
 class SB3Signals(BaseParallelWrapper):

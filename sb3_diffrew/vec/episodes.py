@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections import defaultdict
 from typing import Any
 
-from .metrics import MetricsAccumulator
+from ..metrics import MetricsAccumulator
 
 
 class EpisodeAccount:

@@ -44,8 +44,8 @@ from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
 
+from ..rewards import RewardConfig, make_reward_env
 from .episodes import EpisodeAccount
-from .rewards import RewardConfig, make_reward_env
 
 HOLD_LANE_OFFSET = 3  # action 3 * lat + lon with lat = 1: hold lane
 
