@@ -312,12 +312,12 @@ class GreedyEvaluator(BaseCallback):
         if score > self.best:
             self.best = score
             best = self.run_dir / f"best{MODEL_SUFFIX}"
-            score = {"success_rate": float(np.nan_to_num(metrics["success_rate"], nan=-1.0)),
+            sidecar = {"success_rate": float(np.nan_to_num(metrics["success_rate"], nan=-1.0)),
                      "collisions_per_cav": float(metrics["collisions_per_cav"]),
                      "team_return": float(mean_return), "eval_episodes": self.n_episodes,
                      "collision_bound": self.collision_bound}
             # the sidecar holds finite numbers only: no CAV ended (NaN) or no bound (None) is left out
-            self.saver.save_as(best, ep, {"score": {k: v for k, v in score.items()
+            self.saver.save_as(best, ep, {"score": {k: v for k, v in sidecar.items()
                                                     if v is not None and math.isfinite(v)}})
         return metrics
 

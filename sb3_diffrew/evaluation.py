@@ -211,7 +211,7 @@ def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
     elif recordings:
         env_cfg = env_cfg.replace(render_mode="rgb_array")
     venv, model = open_model(cfg, path, env_cfg)
-    frames = [] if recordings else None
+    frames: list[np.ndarray] | None = [] if recordings else None
     results = run_trials(model, venv, trials, episodes, seed, deterministic, frames,
                          f"evaluating {run_dir.name}", show_progress)
     mode = "greedy" if deterministic else "stochastic"
@@ -236,7 +236,7 @@ def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
              f"{100 * env_cfg.penetration:g} % CAVs, {mode}, trial seed {seed}")
     for out in recordings if frames else ():  # after the tables: a failing video never loses them
         # a frame per decision, played in real time
-        write_frames(out, frames, fps=1.0 / (env_cfg.step_length * cfg.decision_interval), title=title)
+        write_frames(out, frames or [], fps=1.0 / (env_cfg.step_length * cfg.decision_interval), title=title)
     return row
 
 

@@ -92,7 +92,7 @@ def stock_model(run: Path, model_name: str = "best"):
         n_actions = int(ours.action_space.n)
         obs_dim = ours.observation_space.shape[0] - n_actions  # without the mask MADQN carries
         obs_space = spaces.Box(-float("inf"), float("inf"), (obs_dim,), dtype=ours.observation_space.dtype)
-        stock = DQN("MlpPolicy", _Spaces(obs_space, ours.action_space), gamma=hp["gamma"],
+        stock = DQN("MlpPolicy", _Spaces(obs_space, ours.action_space), gamma=hp["gamma"],  # type: ignore[assignment]
                     learning_rate=hp["learning_rate"], buffer_size=hp["buffer_size"],
                     batch_size=hp["batch_size"], train_freq=schedule["train_freq_vector_steps"],
                     gradient_steps=hp["gradient_steps"], exploration_final_eps=hp["exploration_final_eps"],

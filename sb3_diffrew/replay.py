@@ -81,7 +81,8 @@ def replay(run: Path, trial_seed: int, episode: int, step: int, out: Path, model
     from .video import write_frames
 
     cfg, venv, model = _drive(Path(run), model_name, trial_seed, render=True)
-    frames, seen = [], False
+    frames: list[np.ndarray] = []
+    seen = False
     try:
         for ep, decision, infos in _steps(venv, model, episode + 1):
             if ep < episode or decision < step - before:

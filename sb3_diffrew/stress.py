@@ -119,7 +119,8 @@ def jobs_for(runs: list[Path], axes: dict[str, list[float]], trials: int, episod
     is the same for every model of that scenario, so one reference per distinct scenario)."""
     from .run import load_config
 
-    jobs, seen = [], set()
+    jobs: list[tuple] = []
+    seen: set[tuple] = set()
     for axis, values in axes.items():
         for value in values:
             for run in runs:

@@ -51,7 +51,7 @@ class WandbTracker:
         folder.mkdir(exist_ok=True)
         self.run = wandb.init(project=PROJECT, name=run_dir.name, id=run_dir.name.replace(".", "-"),
                               dir=str(folder), config=_flat(config), resume="allow",
-                              mode=os.environ.get("WANDB_MODE", "offline"))
+                              mode=os.environ.get("WANDB_MODE", "offline"))  # type: ignore[arg-type]
 
     def log(self, row: dict[str, Any], episode: int) -> None:
         self.run.log(_numbers(row), step=episode)

@@ -10,6 +10,7 @@ video encoders want them.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,10 +37,11 @@ class Scene:
     road_length: float
     n_lanes: int
     target_lanes: dict[str, tuple[int, ...]]
-    x: np.ndarray  # front bumper positions (m)
-    lane: np.ndarray
-    is_cav: np.ndarray
-    goal: np.ndarray  # objective index per vehicle (HDVs too)
+    # per vehicle: lists or arrays
+    x: Sequence[float] | np.ndarray  # front bumper positions (m)
+    lane: Sequence[int] | np.ndarray
+    is_cav: Sequence[bool] | np.ndarray
+    goal: Sequence[int] | np.ndarray  # objective index per vehicle (HDVs too)
     length: float = 5.0
     time_s: float = 0.0
     step: int = 0

@@ -6,12 +6,16 @@ from __future__ import annotations
 
 import bisect
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import sumo_backend
 from .config import OBJECTIVES
 from .scenario import ROAD, build_network, build_routes
+
+if TYPE_CHECKING:
+    from .config import HighwayConfig
 
 # TraCI variable ids (traci.constants): speed, road id, lane index, lane position.
 VAR_SPEED, VAR_ROAD_ID, VAR_LANE_INDEX, VAR_LANEPOSITION = 0x40, 0x50, 0x52, 0x56
@@ -29,6 +33,20 @@ MAX_EXTRA_WARMUP = 3000  # steps (5 min) waiting for warmup_min_cavs before givi
 
 class SumoTraffic:
     """Mixin of ``HighwayEnv``: the simulation and the per-slot vehicle bookkeeping."""
+
+    # what HighwayEnv (highway.py) sets up before the simulation starts
+    config: HighwayConfig
+    stats: dict[str, int]
+    _restart_warned: bool
+    _sumo_drives: bool
+    _follows_lane_routes: bool
+    _in_target: np.ndarray  # (goal, lane) -> is a target lane of that goal
+    _exit_of_lane: list[str]
+
+    if TYPE_CHECKING:
+        def close(self) -> None: ...
+
+        def _live_slots(self) -> list[int]: ...
 
     # --- simulation lifecycle --------------------------------------------------------------
     def _start(self, seed: int, used: set[int] | None = None, keep_stats: bool = False) -> None:
@@ -127,6 +145,7 @@ class SumoTraffic:
 
     def _release(self, k: int) -> None:
         vid = self._slot_vid[k]
+        assert vid is not None  # a live slot holds a vehicle
         self._last_vid[k] = vid
         self._slot_vid[k] = None
         self._vid_slot.pop(vid, None)
@@ -153,6 +172,7 @@ class SumoTraffic:
         route_zone = cfg.road_length - ROUTE_ZONE_S * cfg.speed_limit
         for k in self._live_slots():
             vid = self._slot_vid[k]
+            assert vid is not None  # a live slot holds a vehicle
             res = results.get(vid)
             if vid in colliding:
                 exits[k] = "collision"

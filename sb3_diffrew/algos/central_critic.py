@@ -53,7 +53,7 @@ class CentralCriticPolicy(SeatPolicy):
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = SplitMlpExtractor(self.actor_dim, self.features_dim, self.net_arch,
+        self.mlp_extractor = SplitMlpExtractor(self.actor_dim, self.features_dim, self.net_arch,  # type: ignore[assignment]
                                                self.activation_fn, self.device)
 
     def _get_constructor_parameters(self) -> dict:

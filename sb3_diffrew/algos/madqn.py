@@ -63,7 +63,7 @@ class MaskedDQNPolicy(DQNPolicy):
         mirror = numpy_actor(self)
         if mirror is None:
             return np.asarray(self.predict(observation, deterministic=True)[0])
-        obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.observation_space.shape[0])
+        obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.observation_space.shape[0])  # type: ignore[index]
         return mirror.greedy(obs, masks_in(obs, int(self.action_space.n)))
 
     def make_q_net(self) -> MaskedQNetwork:
@@ -121,6 +121,7 @@ class MADQN(DQN):
 
     policy_aliases = {**DQN.policy_aliases, "MlpPolicy": MaskedDQNPolicy}
     file_algo = "madqn"
+    policy: MaskedDQNPolicy
 
     def __init__(self, *args, epsilon_schedule: str = "linear", epsilon_decay: float = 0.998,
                  episode_seat_steps: int | None = None, **kwargs) -> None:
@@ -142,7 +143,7 @@ class MADQN(DQN):
     def _on_step(self) -> None:
         super()._on_step()
         if self.epsilon_schedule == "episodic":
-            episodes = self.num_timesteps // self.episode_seat_steps
+            episodes = self.num_timesteps // self.episode_seat_steps  # type: ignore[operator]
             self.exploration_rate = max(self.exploration_final_eps,
                                         self.exploration_initial_eps * self.epsilon_decay ** episodes)
             self.logger.record("rollout/exploration_rate", self.exploration_rate)
@@ -163,7 +164,7 @@ class MADQN(DQN):
         if self.num_timesteps >= learning_starts:
             action, _ = self.predict(self._last_obs, deterministic=False)
             return action, action
-        action = random_legal_actions(masks_in(self._last_obs, int(self.action_space.n)))  # warm-up
+        action = random_legal_actions(masks_in(self._last_obs, int(self.action_space.n)))  # type: ignore[arg-type]  # warm-up
         return action, action
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:

@@ -117,7 +117,7 @@ class SeatPolicy(MaskableActorCriticPolicy):
 
     def refresh_numpy_nets(self) -> None:
         """A NumPy mirror of the current parameters for ``rollout_step`` (None: ``forward``)."""
-        self._numpy_nets = numpy_actor(self)
+        self._numpy_nets = numpy_actor(self)  # type: ignore[assignment]
 
     def evaluate_actions(self, obs: th.Tensor, actions: th.Tensor,
                          action_masks: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
@@ -148,6 +148,7 @@ class MAPPO(MaskablePPO):
 
     policy_aliases = {**MaskablePPO.policy_aliases, "MlpPolicy": SeatPolicy}
     file_algo = "mappo"  # model files of both PPO variants (the critic's input size tells them apart)
+    policy: SeatPolicy
 
     def __init__(self, *args, pipeline_rollouts: bool = True, ent_coef_decay_episodes: int = 0,
                  lr_decay_episodes: int = 0, episode_seat_steps: int | None = None, **kwargs) -> None:
@@ -169,11 +170,11 @@ class MAPPO(MaskablePPO):
 
     def _left(self, decay_episodes: int) -> float:
         """The share of a linear decay over ``decay_episodes`` finished episodes still left."""
-        return max(0.0, 1.0 - (self.num_timesteps // self.episode_seat_steps) / decay_episodes)
+        return max(0.0, 1.0 - (self.num_timesteps // self.episode_seat_steps) / decay_episodes)  # type: ignore[operator]
 
     def _update_learning_rate(self, optimizers) -> None:
         if self.lr_decay_episodes:  # by episodes, not SB3's progress (which a resume rescales)
-            lr = float(self.learning_rate) * self._left(self.lr_decay_episodes)
+            lr = float(self.learning_rate) * self._left(self.lr_decay_episodes)  # type: ignore[arg-type]
             self.lr_schedule = lambda _progress: lr
         super()._update_learning_rate(optimizers)
 
@@ -201,7 +202,7 @@ class MAPPO(MaskablePPO):
                 return False
         with th.no_grad():  # the last observation's value; no action is taken from it
             values = self.policy.predict_values(obs_as_tensor(self._last_obs, self.device))
-        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=self._last_episode_starts)
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=self._last_episode_starts)  # type: ignore[arg-type]
         callback.on_rollout_end()
         return True
 
@@ -210,14 +211,14 @@ class MAPPO(MaskablePPO):
         pending = None
         for _ in range(n_steps):
             masks = get_action_masks(env) if use_masking else self._all_legal(env.num_envs)
-            actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)
+            actions, values, log_probs = self.policy.rollout_step(self._last_obs, masks)  # type: ignore[arg-type]
             env.step_async(actions)
             if pending is not None:
                 yield pending, True
             new_obs, rewards, dones, infos = env.step_wait()
             pending = (self._last_obs, self._last_episode_starts, actions, values, log_probs, masks,
                        new_obs, rewards, dones, infos)
-            self._last_obs, self._last_episode_starts = new_obs, dones
+            self._last_obs, self._last_episode_starts = new_obs, dones  # type: ignore[assignment]
         if pending is not None:
             yield pending, False
 
@@ -231,11 +232,11 @@ class MAPPO(MaskablePPO):
             if decision is not None:  # every copy of the last step is in: through the wrappers
                 new_obs, rewards, dones, infos = env.step_wait()
                 yield (*decision, new_obs, rewards, dones, infos), True
-                self._last_obs, self._last_episode_starts = new_obs, dones
+                self._last_obs, self._last_episode_starts = new_obs, dones  # type: ignore[assignment]
             decision = (self._last_obs, self._last_episode_starts, *acted)
         new_obs, rewards, dones, infos = env.step_wait()
-        self._last_obs, self._last_episode_starts = new_obs, dones
-        yield (*decision, new_obs, rewards, dones, infos), False
+        self._last_obs, self._last_episode_starts = new_obs, dones  # type: ignore[assignment]
+        yield (*decision, new_obs, rewards, dones, infos), False  # type: ignore[misc]
 
     def _act_by_group(self, stepper: GroupStepper, first: bool, use_masking: bool):
         """One decision for every seat, group by group. The uniforms of the draw are taken for
@@ -244,7 +245,7 @@ class MAPPO(MaskablePPO):
         n = stepper.num_envs
         uniforms = th.rand(n, 1, dtype=th.float64).numpy() if self.policy.draws_in_numpy else None
         actions, values = np.empty(n, dtype=np.int64), np.empty((n, 1), dtype=np.float32)
-        log_probs, masks = np.empty(n, dtype=np.float32), np.empty((n, int(self.action_space.n)), dtype=bool)
+        log_probs, masks = np.empty(n, dtype=np.float32), np.empty((n, int(self.action_space.n)), dtype=np.bool_)
 
         def act(rows: np.ndarray, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
             if not use_masking:
@@ -253,7 +254,7 @@ class MAPPO(MaskablePPO):
             actions[rows], values[rows], log_probs[rows], masks[rows] = a, v.numpy(), log_p.numpy(), mask
             return a
 
-        stepper.decide(act, self._last_obs if first else None)
+        stepper.decide(act, self._last_obs if first else None)  # type: ignore[arg-type]
         return actions, th.from_numpy(values), th.from_numpy(log_probs), masks
 
     def _all_legal(self, n: int) -> np.ndarray:

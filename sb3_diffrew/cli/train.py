@@ -199,8 +199,9 @@ FILE_IGNORED = ("schedule",)  # recomputed from the rest
 def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, Any]:
     """A --config file's settings, checked for keys and types; ValueError naming what is wrong.
     A name that is no file here but a bundled config's (``driver``) reads the bundled one."""
-    if not path.exists() and bundled_config(str(path)) is not None:
-        path = bundled_config(str(path))
+    bundled = bundled_config(str(path)) if not path.exists() else None
+    if bundled is not None:
+        path = bundled
     if not path.exists():
         raise ValueError(f"--config {path}: no such file (bundled configs by name: {', '.join(BUNDLED)})")
     try:
@@ -218,7 +219,7 @@ def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, A
         if key not in values:
             continue
         value, action = values[key], actions[key]
-        kind = action.type or str
+        kind: type = action.type if isinstance(action.type, type) else str  # flags' types are classes
         if value is None and (action.default is None or key in FILE_NULLABLE):
             continue
         if kind is float and isinstance(value, int) and not isinstance(value, bool):

@@ -120,7 +120,8 @@ def numpy_actor(policy) -> NumpyActorCritic | NumpyQ | NumpyGRUAgent | None:
     # pipelined rollout acting group by group makes the step-by-step loop's decisions, bit for bit.
     nets = [numpy_layers(policy.mlp_extractor.policy_net, copy=True),
             numpy_layers(policy.mlp_extractor.value_net, copy=True)]
-    if None in nets:
+    actor, critic = nets
+    if actor is None or critic is None:
         return None
     heads = [linear_view(lin, copy=True) for lin in (policy.action_net, policy.value_net)]
-    return NumpyActorCritic(actor_dim, *nets, *heads)
+    return NumpyActorCritic(actor_dim, actor, critic, *heads)

@@ -86,7 +86,10 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
     profile = setting.split(" + ")[0] if setting is not None else None
     if profile is not None:
         specs = [s for s in specs if s.get("profile", "paper") == profile]
-    trial_frames, curves, seen, protocol = [], {}, {}, set()
+    trial_frames: list[pd.DataFrame] = []
+    curves: dict[tuple[str, float, str, int], pd.DataFrame] = {}
+    seen: dict[tuple[str, float, str, int], Path] = {}
+    protocol: set[tuple[int, int]] = set()
     for run in runs:
         try:
             cfg = load_config(run)
@@ -152,6 +155,6 @@ def expected_grid(specs: list[dict], keys: list[tuple[str, float, str, int]]) ->
         cells |= {(a, float(p), r, int(s)) for a, r, p, s in
                   itertools.product(spec["algos"], spec["rewards"], spec["penetrations"], spec["seeds"])}
     if not specs:
-        axes = [sorted({k[i] for k in keys}) for i in range(4)]
-        cells |= set(itertools.product(*axes))
+        algos, pens, rewards, seeds = (sorted({k[i] for k in keys}) for i in range(4))
+        cells |= set(itertools.product(algos, pens, rewards, seeds))  # type: ignore[arg-type]
     return pd.DataFrame(sorted(cells), columns=["algo", "penetration", "reward", "seed"])

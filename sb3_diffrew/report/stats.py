@@ -135,7 +135,7 @@ COMPARISON_COLUMNS = ["algo", "penetration", "metric", "comparison", "difference
 def comparison_table(data: Collected) -> pd.DataFrame:
     """DR - GR and DR - CR per (algo, penetration, metric): the difference of seed means with
     its 95 % Welch interval, the seeds each side has, and the verdict."""
-    rows = []
+    rows: list[dict] = []
     if not len(data.trials):
         return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
     for (algo, pen), group in data.trials.groupby(["algo", "penetration"]):

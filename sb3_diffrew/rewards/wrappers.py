@@ -175,7 +175,7 @@ class RewardCentering:
         total, steps = self._running.pop(stream, (0.0, 0))
         if self.mode != "oracle" or steps == 0:
             return
-        self._finished = [*self._finished, (total, steps)][-self.window:]
+        self._finished = [*self._finished, (total, int(steps))][-self.window:]
         self.r_bar = sum(t for t, _ in self._finished) / sum(n for _, n in self._finished)
         self.updates += 1
 

@@ -80,6 +80,7 @@ def cell_trainable():
                     self._start(train_command(self.spec, self.cell, self.run, self.cpus_per_run))
                 else:
                     self._start(evaluate_command(self.spec, self.run))
+            assert self.child is not None  # started above, or still running from before
             code = self.child.wait(POLL_S)
             if code is None:  # a searcher reads the objective from every result: NaN until known
                 return {"success_rate": float("nan"), **progress_metrics(self.run), "phase": self.phase}
@@ -221,7 +222,8 @@ def run_sweep(spec: SweepSpec, folder: Path, cells: list[Cell], cpus_per_run: fl
     finally:
         ray.shutdown()
     finished = [c.name for c in cells if cell_status(folder, spec, c)[0] == "done"]
-    failures = [(Cell(**r.config["cell"]).name, str(r.error)) for r in results if r.error is not None]
+    failures = [(Cell(**(r.config or {})["cell"]).name, str(r.error))
+                for r in (results[i] for i in range(len(results))) if r.error is not None]
     return finished, failures
 
 

@@ -36,7 +36,7 @@ class VecRewardCentering(VecEnvWrapper):
 
     def reset(self) -> np.ndarray:
         self._episode_offset[:] = 0.0
-        return self.venv.reset()
+        return np.asarray(self.venv.reset())
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
@@ -101,6 +101,7 @@ class VecReturnScaling(VecNormalize):
         return {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
 
     def set_reward_state(self, state: dict[str, float]) -> None:
-        self.ret_rms.mean = np.float64(state["mean"])
-        self.ret_rms.var = np.float64(state["var"])
+        # the return's running statistics are scalars (shape ()): as VecNormalize's own
+        self.ret_rms.mean = np.asarray(state["mean"], dtype=np.float64)
+        self.ret_rms.var = np.asarray(state["var"], dtype=np.float64)
         self.ret_rms.count = float(state["count"])

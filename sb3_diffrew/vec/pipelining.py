@@ -45,7 +45,8 @@ def _views_groups(layer: VecEnvWrapper) -> bool:
 
 def _group_views(env: VecEnv) -> list[VecEnvWrapper]:
     """The wrappers that change a group's observations, the one nearest the base first."""
-    views, layer = [], env
+    views: list[VecEnvWrapper] = []
+    layer = env
     while isinstance(layer, VecEnvWrapper):
         if not _keeps_observations(layer) and _views_groups(layer):
             views.insert(0, layer)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from ..common.layout import SeatLayout
 from ..rewards import learner_side
@@ -40,7 +40,7 @@ class AppendedObservation(VecEnvWrapper):
         return np.concatenate([obs, self.extra()[rows]], axis=1, dtype=np.float32)
 
     def reset(self) -> np.ndarray:
-        obs = self.venv.reset()
+        obs = np.asarray(self.venv.reset())  # the seats' rows: one array
         self.reset_infos = self.venv.reset_infos
         return np.concatenate([obs, self.extra()], axis=1, dtype=np.float32)
 
@@ -126,7 +126,7 @@ def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, obs
             raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not SuperSuit's")
         from .supersuit import make_supersuit_vec_env
 
-        venv = make_supersuit_vec_env(env_config, reward, reward_config, n_envs)
+        venv: VecEnv = make_supersuit_vec_env(env_config, reward, reward_config, n_envs)
     else:
         from .vec_env import make_vec_env
 

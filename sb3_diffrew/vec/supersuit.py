@@ -79,7 +79,7 @@ class SuperSuitVecEnv(VecEnvWrapper):
         super().__init__(venv)
         self.n_seats, self.n_copies, self.episode_steps = n_slots, venv.num_envs // n_slots, episode_steps
         self._layout = SeatLayout(self.n_copies, n_slots)
-        self._masks = np.ones((self.num_envs, int(self.action_space.n)), dtype=bool)
+        self._masks = np.ones((self.num_envs, int(self.action_space.n)), dtype=np.bool_)
         self._episode_ends = np.zeros(self.n_copies, dtype=bool)
         self._pending_seed: int | None = None
 

@@ -120,6 +120,7 @@ class _LocalCopy:
 
     def recv(self) -> SeatStep:
         result, self._result = self._result, None
+        assert result is not None, "recv() without a send()"
         return result
 
 

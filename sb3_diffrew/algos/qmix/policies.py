@@ -167,7 +167,7 @@ class QMIXPolicy(BasePolicy):
         self.mixer = MIXERS[mixer](n_agents, state_dim, mixer_embed_dim, hypernet_dim)
         self.target_agent = copy.deepcopy(self.agent)
         self.target_mixer = copy.deepcopy(self.mixer)
-        self.optimizer = optimizer_class(self.learned_parameters(), lr=lr_schedule(1),
+        self.optimizer = optimizer_class(self.learned_parameters(), lr=lr_schedule(1),  # type: ignore[call-arg]
                                          **self.optimizer_kwargs)
 
     def learned_parameters(self) -> list[nn.Parameter]:

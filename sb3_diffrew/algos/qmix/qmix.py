@@ -155,7 +155,7 @@ class QMIX(BaseAlgorithm):
             optim = {"optimizer_class": th.optim.RMSprop,
                      "optimizer_kwargs": {"alpha": self.rmsprop_alpha, "eps": self.rmsprop_eps,
                                           "foreach": True}}
-        self.policy = self.policy_class(
+        self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, n_agents=d["n_seats"],
             state_dim=d["state_dim"], hidden_dim=self.hidden_dim, mixer_embed_dim=self.mixer_embed_dim,
             hypernet_dim=self.hypernet_dim, seat_id=self.seat_id, local_head=self.local_q_l1 > 0,
@@ -202,10 +202,10 @@ class QMIX(BaseAlgorithm):
         env, k = self.env, self.dims["n_seats"]
         recorder = EpisodeRecorder(env.num_envs // k, k)
         masks = env.action_masks()
-        recorder.start_all(self._last_obs, env.global_states(), masks)
+        recorder.start_all(self._last_obs, env.global_states(), masks)  # type: ignore[arg-type]
         state = None
         while self.num_timesteps < total_timesteps:
-            actions, state = self.predict(self._last_obs, state, self._last_episode_starts,
+            actions, state = self.predict(self._last_obs, state, self._last_episode_starts,  # type: ignore[arg-type]
                                           deterministic=False, action_masks=masks)
             new_obs, rewards, dones, infos = env.step(actions)
             self.num_timesteps += env.num_envs
@@ -216,7 +216,7 @@ class QMIX(BaseAlgorithm):
             for c, episode in ended:
                 self._finish_episode(episode)
                 starts[c * k:(c + 1) * k] = True
-            self._last_obs, self._last_episode_starts, masks = new_obs, starts, new_masks
+            self._last_obs, self._last_episode_starts, masks = new_obs, starts, new_masks  # type: ignore[assignment]
             callback.update_locals(locals())
             if not callback.on_step():
                 break
@@ -262,7 +262,7 @@ class QMIX(BaseAlgorithm):
         td = (q_tot - targets) * filled
         loss = (td**2).sum() / filled.sum().clamp(min=1.0)
         if self.local_q_l1 > 0:  # the authors' L1 pull of the local-Q head towards zero
-            local = policy.agent.local(th.stack(hiddens[:-1], dim=1)).abs().mean(-1)  # (B, T, K)
+            local = policy.agent.local(th.stack(hiddens[:-1], dim=1)).abs().mean(-1)  # type: ignore[misc]  # (B, T, K)
             weight = filled.unsqueeze(-1) * active[:, :-1]
             loss = loss + self.local_q_l1 * (local * weight).sum() / weight.sum().clamp(min=1.0)
         return loss
