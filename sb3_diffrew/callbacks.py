@@ -64,8 +64,11 @@ class NamespacedTensorBoard(TensorBoardOutputFormat):
         super().write(renamed_values, renamed_excluded, int(step) // self.steps_per_episode)
 
 
-def episode_summaries(infos: list[dict]) -> list[dict[str, Any]]:
-    return [info["episode_metrics"] for info in infos if "episode_metrics" in info]
+def ended_episodes(venv, infos: list[dict]) -> list[dict[str, Any]]:
+    """The episodes that ended with the last step: which copies ended is the VecEnv's
+    ``episode_ends()`` (the signal to act on, the same the budget, evaluation, QMIX and CR
+    read); each one's summary, for the logs, rides in its copy's first row's info."""
+    return [infos[c * venv.n_seats]["episode_metrics"] for c in np.flatnonzero(venv.episode_ends())]
 
 
 class TrainingDiverged(RuntimeError):
@@ -114,7 +117,7 @@ class EpisodeLogger(BaseCallback):
 
     def _on_step(self) -> bool:
         ended = False
-        for summary in episode_summaries(self.locals["infos"]):
+        for summary in ended_episodes(self.training_env, self.locals["infos"]):
             self._log(summary, self.episodes + 1)
             self.episodes += 1  # after its row: an interrupt never counts an episode without one
             self.bar.update(1)

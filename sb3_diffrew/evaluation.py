@@ -130,13 +130,12 @@ def run_episodes(model, venv, episodes: int, deterministic: bool = True,
         obs, _, starts, infos = venv.step(actions)
         if frames is not None and len(frames) < max_frames:
             frames.extend(f for f in venv.get_images() if f is not None)
-        for info in infos:
-            summary = info.get("episode_metrics")
-            if summary is not None:
-                returns.append(summary["team_return"])
-                acc.merge_raw(summary["raw_metrics"])
-                if progress is not None:
-                    progress.update(1)
+        for c in np.flatnonzero(venv.episode_ends()):  # the summary rides in the copy's first row
+            summary = infos[c * venv.n_seats]["episode_metrics"]
+            returns.append(summary["team_return"])
+            acc.merge_raw(summary["raw_metrics"])
+            if progress is not None:
+                progress.update(1)
     return TrialResult(acc.summary(), float(np.mean(returns)))
 
 

@@ -245,7 +245,8 @@ class MAPPO(MaskablePPO):
         n = stepper.num_envs
         uniforms = th.rand(n, 1, dtype=th.float64).numpy() if self.policy.draws_in_numpy else None
         actions, values = np.empty(n, dtype=np.int64), np.empty((n, 1), dtype=np.float32)
-        log_probs, masks = np.empty(n, dtype=np.float32), np.empty((n, int(self.action_space.n)), dtype=np.bool_)
+        log_probs = np.empty(n, dtype=np.float32)
+        masks = np.empty((n, int(self.action_space.n)), dtype=np.bool_)
 
         def act(rows: np.ndarray, obs: np.ndarray, mask: np.ndarray) -> np.ndarray:
             if not use_masking:
