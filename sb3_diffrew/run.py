@@ -146,8 +146,15 @@ def check_run_name(name: str) -> None:
                          "(not first), e.g. mappo_dr_try1; runs are written inside --run-dir")
 
 
+# config.yaml's layout. 0 (no ``config_version`` in the file): written before the version was
+# recorded, read through ``upgrade_legacy``; a later layout adds its step to ``upgrade``.
+CONFIG_VERSION = 1
+
+
 @dataclass
 class RunConfig:
+    config_version: int = CONFIG_VERSION
+    """The layout this file was written in (``CONFIG_VERSION``); older ones are upgraded on reading."""
     algo: str = "mappo"  # sb3_diffrew.algos.DEFAULT_ALGO (tested to agree)
     reward: str = "dr"
     profile: str = "paper"
@@ -297,9 +304,22 @@ def load_config(run_dir: Path) -> RunConfig:
     if not isinstance(values, dict):
         raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
     try:
-        return RunConfig.from_dict(upgrade_legacy(values))
+        return RunConfig.from_dict(upgrade(values))
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: {err}") from None
+
+
+def upgrade(values: dict[str, Any]) -> dict[str, Any]:
+    """A config.yaml's values in today's layout, by the version it was written in."""
+    version = values.get("config_version", 0)
+    if isinstance(version, bool) or not isinstance(version, int) or version < 0:
+        raise ValueError(f"config_version={version!r} must be an integer >= 0")
+    if version > CONFIG_VERSION:
+        raise ValueError(f"config_version={version} was written by a newer sb3-diffrew (this one reads up to "
+                         f"{CONFIG_VERSION}): upgrade sb3-diffrew to read it")
+    if version < 1:
+        values = upgrade_legacy(values)
+    return {**values, "config_version": CONFIG_VERSION}
 
 
 def lock_run_dir(run_dir: Path):

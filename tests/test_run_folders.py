@@ -433,3 +433,22 @@ def test_a_library_evaluation_acts_on_one_torch_thread_and_gives_the_count_back(
         assert seen == [1] and th.get_num_threads() == 2
     finally:
         th.set_num_threads(before)
+
+
+def test_config_yaml_records_its_layout_version_and_a_newer_one_is_refused(tmp_path):
+    """Migrations key on ``config_version``: today's files carry it, a file without one is
+    read as written before (its old names upgraded), one from a newer toolkit is refused."""
+    import yaml
+
+    from sb3_diffrew.run import CONFIG_VERSION, RunConfig, save_config
+
+    save_config(tmp_path, RunConfig())
+    assert yaml.safe_load((tmp_path / "config.yaml").read_text())["config_version"] == CONFIG_VERSION
+    old = {"algo": "qmix", "reward": "dr", "env": {}, "hyperparams": {"slot_id": True}}
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(old))
+    cfg = load_config(tmp_path)
+    assert cfg.hyperparams["seat_id"] is True and "slot_id" not in cfg.hyperparams
+    assert cfg.config_version == CONFIG_VERSION
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump({**old, "config_version": CONFIG_VERSION + 1}))
+    with pytest.raises(ValueError, match="newer sb3-diffrew"):
+        load_config(tmp_path)

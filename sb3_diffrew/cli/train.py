@@ -193,7 +193,7 @@ FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seat
               "seat_order", "vec_env", "horizon", "best_collision_bound")
 FILE_SECTIONS = ("env", "reward_config", "hyperparams")
 FILE_NULLABLE = ("best_collision_bound",)  # null: best on success alone
-FILE_IGNORED = ("schedule",)  # recomputed from the rest
+FILE_IGNORED = ("schedule", "config_version")  # recomputed from the rest; today's layout
 
 
 def read_config_file(path: Path, parser: argparse.ArgumentParser) -> dict[str, Any]:
