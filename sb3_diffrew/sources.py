@@ -42,7 +42,8 @@ _REWARD = {
     "lane_change_cost_on": "beyond", "dr_team": "paper", "extra": "tooling",
 }
 _RUN = {
-    "config_version": "tooling", "algo": "tooling", "reward": "tooling", "profile": "tooling", "seed": "tooling",
+    "config_version": "tooling", "algo": "tooling", "reward": "tooling", "profile": "tooling",
+    "seed": "tooling",
     "episodes": "ours", "n_envs": "tooling", "n_seats": "measured", "device": "tooling",
     "checkpoint_every": "tooling", "eval_every": "measured", "eval_episodes": "measured",
     "horizon": "paper", "best_collision_bound": "measured", "seat_order": "beyond",
