@@ -2,7 +2,8 @@
 
     python -m sb3_diffrew.report sweeps/<name> [more sweeps, runs/ or run folders] [--out DIR]
 
-Writes (one per profile, when runs of several are given) ``report.md`` with, beside it,
+Writes (one per profile, when runs of several are given) ``report.md`` and a one-paragraph
+``headline.md`` (how far the grid has run, the claims' verdict counts) with, beside them,
 ``fig3_return.png`` (CR's return bias-corrected: its centering added back, as the paper's
 Figure 3), ``fig3_success.png``, ``fig3_collisions.png`` and the tables as CSV (``tables.csv``,
 ``comparisons.csv``, ``convergence.csv``, ``stability.csv``, ``claims.csv``, ``missing.csv``).
@@ -18,7 +19,7 @@ from pathlib import Path
 from .claims import judge_claims
 from .collect import Collected, collect, run_settings
 from .figures import figure
-from .markdown import render
+from .markdown import headline, render
 from .stats import cell_table, comparison_table, convergence_episodes, stability
 
 __all__ = ["build_report", "collect"]
@@ -67,5 +68,6 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
             figures[column] = figure(data, column, out / name, window).name
     path = out / "report.md"
     path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window))
+    (out / "headline.md").write_text(headline(data, claims, missing))
     return path
 

@@ -77,6 +77,20 @@ def table_title(algo: str) -> str:
     return f"{algo.upper()} (not in the paper: no paper values beside it)"
 
 
+def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame) -> str:
+    """One paragraph for a front page (the README's block ``<!-- kept: docs/results/headline.md -->``):
+    how far the grid has run and the claims' verdicts over its cells, never a point estimate."""
+    evaluated = len(data.grid) - len(missing)
+    seeds = sorted(int(s) for s in data.trials["seed"].unique()) if len(data.trials) else []
+    totals = claims[["supported", "contradicted", "undecided", "untestable"]].sum() if len(claims) else None
+    verdicts = ", ".join(f"{int(totals[v])} {v}" for v in totals.index) if totals is not None else "none yet"
+    return (f"**The paper's question, as far as the grid has run:** {evaluated} of {len(data.grid)} runs "
+            f"evaluated (seeds {', '.join(map(str, seeds)) or 'none'}; setting `{data.setting}`). The "
+            f"paper's claims, judged per cell on intervals over seeds: {verdicts} "
+            "([docs/results.md](docs/results.md): every claim, table and figure; a claim with fewer "
+            "than 2 seeds a side is untestable).\n")
+
+
 def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, claims: pd.DataFrame,
            missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], window: int) -> str:
     protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
