@@ -23,6 +23,7 @@ from stable_baselines3.common.logger import TensorBoardOutputFormat
 from stable_baselines3.common.vec_env import unwrap_vec_wrapper
 from tqdm import tqdm
 
+from .common.layout import SeatLayout
 from .common.safe_files import write_inside
 from .metrics import METRIC_NAMES
 from .persistence import REPLAY_FILE, save_model, save_replay
@@ -68,7 +69,9 @@ def ended_episodes(venv, infos: list[dict]) -> list[dict[str, Any]]:
     """The episodes that ended with the last step: which copies ended is the VecEnv's
     ``episode_ends()`` (the signal to act on, the same the budget, evaluation, QMIX and CR
     read); each one's summary, for the logs, rides in its copy's first row's info."""
-    return [infos[c * venv.n_seats]["episode_metrics"] for c in np.flatnonzero(venv.episode_ends())]
+    layout = SeatLayout.of(venv)
+    return [infos[layout.first_row(int(c))]["episode_metrics"]
+            for c in np.flatnonzero(venv.episode_ends())]
 
 
 class TrainingDiverged(RuntimeError):

@@ -18,6 +18,7 @@ from envs.highway.highway import KEEP_HOLD
 from envs.highway.profiles import profile_env
 
 from .algos import default_hyperparams, load_model_file, make_algo_env
+from .common.layout import SeatLayout
 from .common.safe_files import write_inside
 from .common.threads import torch_threads
 from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
@@ -131,7 +132,7 @@ def run_episodes(model, venv, episodes: int, deterministic: bool = True,
         if frames is not None and len(frames) < max_frames:
             frames.extend(f for f in venv.get_images() if f is not None)
         for c in np.flatnonzero(venv.episode_ends()):  # the summary rides in the copy's first row
-            summary = infos[c * venv.n_seats]["episode_metrics"]
+            summary = infos[SeatLayout.of(venv).first_row(int(c))]["episode_metrics"]
             returns.append(summary["team_return"])
             acc.merge_raw(summary["raw_metrics"])
             if progress is not None:

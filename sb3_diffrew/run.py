@@ -26,6 +26,7 @@ import yaml
 
 from envs.highway.config import HighwayConfig
 
+from .common.layout import DEFAULT_SEATS
 from .rewards import RewardConfig, reward_label
 
 CONFIG_FILE = "config.yaml"
@@ -162,7 +163,7 @@ class RunConfig:
     episodes: int = 2000
     """The training budget in episodes (the budget of docs/learning.md's 3-seed comparisons)."""
     n_envs: int = 4
-    n_seats: int = 8
+    n_seats: int = DEFAULT_SEATS
     device: str = "cpu"
     checkpoint_every: int = 50
     eval_every: int = 200

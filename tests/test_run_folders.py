@@ -378,7 +378,7 @@ def test_an_interrupt_while_a_row_is_written_never_counts_that_episode(tmp_path)
     log = EpisodeLogger(tmp_path, total_episodes=5, start_episode=0, hyperparams_text="", show_progress=False)
     log.locals = {"infos": [{"episode_metrics": {"team_return": 1.0}}]}
     # one copy of one seat whose episode ended with this step (the VecEnv's episode_ends())
-    env = type("Env", (), {"n_seats": 1, "episode_ends": lambda self: np.array([True])})()
+    env = type("Env", (), {"num_envs": 1, "n_seats": 1, "episode_ends": lambda self: np.array([True])})()
     log.model = type("Model", (), {"get_env": lambda self: env})()
 
     def interrupted(summary, episode):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from ..common.layout import DEFAULT_SEATS
 from .registry import DEFAULT_ALGO, RANGES, RMSPROP, AlgoEntry, entry, names, paper_names
 
 __all__ = ["DEFAULT_ALGO", "RANGES", "RMSPROP", "AlgoEntry", "algo_names", "entry", "paper_names",
@@ -161,7 +162,7 @@ def check_vec_env(vec_env: str, algo: str, reward) -> None:
 
 
 def make_algo_env(algo: str, hp: dict[str, Any], env_config, reward, reward_config,
-                  n_envs: int = 1, n_seats: int = 8, env_in_learner: bool = False,
+                  n_envs: int = 1, n_seats: int = DEFAULT_SEATS, env_in_learner: bool = False,
                   reward_state: dict | None = None, training: bool = True, vec_env: str = "seats",
                   decision_interval: int = 1, seat_order: str = "stable", horizon: str = "team"):
     """The VecEnv stack ``algo`` reads, built by the vector layer from its spec

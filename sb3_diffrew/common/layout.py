@@ -9,6 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# learner seats per env copy by default (the seat layer's; a scenario whose CAVs outnumber them
+# gets more: sb3_diffrew.vec.seats.default_n_seats)
+DEFAULT_SEATS = 8
+
 
 @dataclass(frozen=True)
 class SeatLayout:

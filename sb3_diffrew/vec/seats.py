@@ -44,6 +44,7 @@ from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
 
+from ..common.layout import DEFAULT_SEATS
 from ..rewards import RewardConfig, make_reward_env
 from .episodes import EpisodeAccount
 
@@ -147,7 +148,7 @@ class SeatedHighway:
     """The highway env with a reward wrapper, seen through ``n_seats`` seats (module docstring)."""
 
     def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
-                 reward_config: RewardConfig | None = None, n_seats: int = 8,
+                 reward_config: RewardConfig | None = None, n_seats: int = DEFAULT_SEATS,
                  with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable",
                  horizon: str = "team") -> None:
         check_n_seats(n_seats, env_config)

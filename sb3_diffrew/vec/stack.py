@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from ..common.layout import SeatLayout
+from ..common.layout import DEFAULT_SEATS, SeatLayout
 from ..rewards import learner_side
 
 OBSERVATION_EXTRAS = (None, "state", "mask")
@@ -107,7 +107,8 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
 
 
 def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, observation_extra: str | None,
-                    normalize_reward: bool = False, gamma: float = 0.99, n_envs: int = 1, n_seats: int = 8,
+                    normalize_reward: bool = False, gamma: float = 0.99, n_envs: int = 1,
+                    n_seats: int = DEFAULT_SEATS,
                     env_in_learner: bool = False, reward_state: dict | None = None, training: bool = True,
                     vec_env: str = "seats", decision_interval: int = 1, seat_order: str = "stable",
                     horizon: str = "team", algo: str = "") -> Any:

@@ -39,7 +39,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from envs.highway import observation as ob
 from envs.highway.config import HighwayConfig
 
-from ..common.layout import SeatLayout
+from ..common.layout import DEFAULT_SEATS, SeatLayout
 from ..rewards import RewardConfig
 from ..rewards.wrappers import RewardError
 from .seats import (
@@ -51,8 +51,6 @@ from .seats import (
     check_seat_order,
     seat_state_dim,
 )
-
-DEFAULT_SEATS = 8
 
 
 def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
