@@ -129,3 +129,23 @@ def test_every_kept_table_in_the_docs_is_its_files_text():
     page = "<!-- kept: benchmarks/results/driver_team.md -->\ntyped by hand\n<!-- /kept -->\n"
     assert "typed by hand" not in refreshed(page) and BLOCK.search(page)
     assert pages()
+
+
+def test_the_results_page_is_what_the_report_makes_of_the_kept_grid(tmp_path, monkeypatch):
+    """docs/results.md and its tables are generated from results/paper-grid (no number typed):
+    regenerated from the repository's files, they are the same to the byte."""
+    from pathlib import Path
+
+    from sb3_diffrew.report.__main__ import main
+
+    root = Path(__file__).resolve().parents[1]
+    page, folder = root / "docs" / "results.md", root / "docs" / "results"
+    if not (root / "results" / "paper-grid" / "sweep.yaml").exists():
+        assert not page.exists(), "docs/results.md without the kept grid it is made from"
+        return
+    monkeypatch.chdir(root)  # the report names the sweep by the path it was given
+    assert main(["results/paper-grid", "--out", str(tmp_path / "results"),
+                 "--page", str(tmp_path / "results.md")]) == 0
+    assert (tmp_path / "results.md").read_text() == page.read_text()
+    for name in ("report.md", "headline.md", "tables.csv", "comparisons.csv", "claims.csv", "missing.csv"):
+        assert (tmp_path / "results" / name).read_text() == (folder / name).read_text(), name

@@ -1,0 +1,22 @@
+name: paper-grid
+algos:
+- mappo
+- madqn
+- qmix
+rewards:
+- gr
+- cr
+- dr
+penetrations:
+- 0.25
+- 0.5
+- 0.75
+- 1.0
+seeds:
+- 0
+episodes: 3000
+sets: []
+eval_trials: 3
+eval_episodes: 100
+n_envs: 1
+profile: paper
