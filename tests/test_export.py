@@ -143,22 +143,24 @@ def test_an_export_loads_and_acts_in_a_process_that_never_imports_this_toolkit(t
     assert np.array_equal(np.load(tmp_path / "actions.npy"), expected)
 
 
-def test_a_qmix_agent_export_acts_as_ours_with_numpy_and_safetensors_alone(tmp_path):
-    """``--format qmix-agent``: the agent network as safetensors; ``examples/qmix_agent.py``, in
-    a process that never imports the toolkit or torch, takes our greedy actions decision after
-    decision (its GRU memory and last actions kept as ours are)."""
+@pytest.mark.parametrize("algo", ["qmix", "vdn"])
+def test_a_qmix_agent_export_acts_as_ours_with_numpy_and_safetensors_alone(tmp_path, algo):
+    """``--format qmix-agent``: the agent network (of QMIX, or of VDN, which shares it) as
+    safetensors; ``examples/qmix_agent.py``, in a process that never imports the toolkit or
+    torch, takes our greedy actions decision after decision (its GRU memory and last actions
+    kept as ours are)."""
     from pathlib import Path
 
     from sb3_diffrew.evaluation import open_model
     from sb3_diffrew.run import load_config
 
-    run = run_train(tmp_path, "qmix", "dr", episodes=3)
+    run = run_train(tmp_path, algo, "dr", episodes=3)
     out = tmp_path / "agent.safetensors"
     assert export.main([str(run), "--model", "final", "--format", "qmix-agent", "--out", str(out)]) == 0
     assert "examples/qmix_agent.py" in (tmp_path / "agent.md").read_text()
     venv, ours = open_model(load_config(run), run / "final.safetensors")
     venv.close()
-    pairs = observations("qmix", steps=60, n_seats=load_config(run).n_seats)
+    pairs = observations(algo, steps=60, n_seats=load_config(run).n_seats)
     state, expected = None, []
     for obs, masks in pairs:
         actions, state = ours.predict(obs, state=state, deterministic=True, action_masks=masks)

@@ -24,6 +24,7 @@ FAST = {"ippo": ["--set", "episodes_per_update=1", "--set", "batch_size=64"],
         "madqn": ["--set", "learning_starts_episodes=1"],
         "qmix": ["--set", "batch_size=2", "--set", "learning_starts_episodes=2",
                  "--set", "buffer_size=8"]}
+FAST["vdn"] = FAST["qmix"]
 
 
 def run_train(tmp_path: Path, algo: str, reward: str, episodes: int = 3, extra=()) -> Path:
