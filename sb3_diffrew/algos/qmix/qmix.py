@@ -64,7 +64,7 @@ class QMIX(BaseAlgorithm):
     :param mix_empty_seats: let empty seats' Q-values into the mixer, as the authors' code
         did (looks like a bug); off in every profile
     :param normalize_reward: rewards over the running std of the discounted return, as PPO's
-        (beyond the paper; off by default): applied by the vector layer (``vec_stack``), below
+        (beyond the paper; off by default): applied by the vector layer (``vec.stack``), below
         the team reward this algorithm records
     :param update_threads: torch intra-op threads during an update, set back after it (the
         env copies wait out QMIX's updates, so a second core is free: 2 threads make updates
