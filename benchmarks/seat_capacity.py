@@ -17,11 +17,11 @@ import numpy as np
 from tqdm import tqdm
 
 from envs.highway.config import HighwayConfig
-from sb3_diffrew.vec.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedEnv
 
 
 def measure(n_seats: int, episodes: int, penetration: float, policy: str, seed: int):
-    env = SeatedHighway(HighwayConfig(penetration=penetration), "dr", n_seats=n_seats)
+    env = SeatedEnv(HighwayConfig(penetration=penetration), "dr", n_seats=n_seats)
     rng = np.random.default_rng(seed)
     out = env.reset(seed=seed)
     seated = unseated = 0

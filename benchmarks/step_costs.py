@@ -2,7 +2,7 @@
 
     python benchmarks/step_costs.py [--steps 3000] [--penetration 0.5]
 
-1. A seated copy (``SeatedHighway``, DR) steps random legal actions in this process; its
+1. A seated copy (``SeatedEnv``, DR) steps random legal actions in this process; its
    layers are timed by wrapping them (the env's step by slot, ``HighwayEnv.step_slots``, the
    same simulation and record as the PettingZoo ``step`` without its dicts; DR's team
    reward; the seat bookkeeping); then the message a worker sends (``SeatStep``) is pickled and unpickled
@@ -41,7 +41,7 @@ from envs.highway.config import HighwayConfig  # noqa: E402
 from envs.highway.highway import HighwayEnv  # noqa: E402
 from sb3_diffrew.algos.mappo import SeatPolicy  # noqa: E402
 from sb3_diffrew.rewards.wrappers import DifferentiatedReward  # noqa: E402
-from sb3_diffrew.vec.seats import SeatedHighway  # noqa: E402
+from sb3_diffrew.vec.seats import SeatedEnv  # noqa: E402
 
 
 def timed(owner, name: str, label: str, acc: Counter) -> None:
@@ -60,8 +60,8 @@ def seat_step_costs(steps: int, penetration: float) -> None:
     acc: Counter = Counter()
     timed(HighwayEnv, "step_slots", "env_step_us", acc)
     timed(DifferentiatedReward, "team_reward", "dr_reward_us", acc)
-    timed(SeatedHighway, "step", "seat_step_us", acc)
-    env = SeatedHighway(HighwayConfig(penetration=penetration), "dr", n_seats=8)
+    timed(SeatedEnv, "step", "seat_step_us", acc)
+    env = SeatedEnv(HighwayConfig(penetration=penetration), "dr", n_seats=8)
     out, rng = env.reset(seed=0), np.random.default_rng(0)
     for _ in range(steps):
         out = env.step(np.array([rng.choice(np.flatnonzero(m)) for m in out.masks]))

@@ -41,7 +41,7 @@ from sb3_diffrew.algos.mappo import MAPPO, SeatPolicy  # noqa: E402
 from sb3_diffrew.algos.qmix import QMIX  # noqa: E402
 from sb3_diffrew.algos.qmix.policies import QMIXPolicy  # noqa: E402
 from sb3_diffrew.common.threads import torch_threads  # noqa: E402
-from sb3_diffrew.vec.vec_env import HighwayVecEnv, _LocalCopy  # noqa: E402
+from sb3_diffrew.vec.vec_env import SeatVecEnv, _LocalCopy  # noqa: E402
 
 PIECES = {
     "mappo": [(SeatPolicy, "rollout_step", "act"), (MAPPO, "train", "update")],
@@ -107,7 +107,7 @@ def main() -> None:
         MAPPO.pipeline_rollouts = property(lambda self: False, lambda self, value: None)
     seconds, calls = Counter(), Counter()
     for name in ("send_copies", "receive_copies", "step_wait"):
-        timed(HighwayVecEnv, name, name, seconds, calls)
+        timed(SeatVecEnv, name, name, seconds, calls)
     timed(_LocalCopy, "send", "local_copy_step", seconds, calls)
     for owner, name, label in PIECES[args.algo]:
         timed(owner, name, label, seconds, calls)

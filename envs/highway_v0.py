@@ -137,12 +137,17 @@ from typing import Any
 
 from pettingzoo.utils import parallel_to_aec, wrappers
 
+from . import registry
+from .highway import observation as ob
 from .highway.config import HighwayConfig
 from .highway.fixed_agents import FixedAgents, fixed_agents
-from .highway.highway import HighwayEnv
-from .highway.profiles import profile_env
+from .highway.highway import KEEP_HOLD, N_ACTIONS, HighwayEnv, repeat_action
+from .highway.profiles import ENV_PROFILES, profile_env
 
-__all__ = ["FixedAgents", "HighwayConfig", "HighwayEnv", "env", "fixed_agents", "parallel_env", "raw_env"]
+__all__ = ["ENV_ID", "FixedAgents", "HighwayConfig", "HighwayEnv", "SCENARIO", "env", "fixed_agents",
+           "parallel_env", "raw_env"]
+
+ENV_ID = "highway-v0"
 
 
 def parallel_env(profile: str = "paper", config: HighwayConfig | None = None, **kwargs: Any) -> HighwayEnv:
@@ -161,3 +166,16 @@ def raw_env(**kwargs: Any):
 def env(**kwargs: Any):
     """AEC version of :func:`parallel_env`."""
     return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+
+
+def _state_dim(config: HighwayConfig, n_seats: int) -> int:
+    """Per seat [occupied, 10 own features], then vehicles per lane / 10 and mean speed."""
+    return n_seats * (1 + ob.N_OWN) + config.n_lanes + 1
+
+
+# The seam's entry: what the learning side knows of this scenario (``envs.registry``).
+SCENARIO = registry.register(registry.Scenario(
+    id=ENV_ID, config_type=HighwayConfig, make_env=HighwayEnv, parallel_env=HighwayEnv,
+    profiles=ENV_PROFILES, n_actions=N_ACTIONS, keep_action=KEEP_HOLD, repeat_action=repeat_action,
+    obs_dim=lambda config: ob.obs_dim(config.max_neighbours), state_dim=_state_dim,
+    fixed_agents=fixed_agents))

@@ -13,9 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm import tqdm
 
-from envs.highway.config import HighwayConfig
-from envs.highway.highway import KEEP_HOLD
-from envs.highway.profiles import profile_env
+from envs.registry import scenario_of
 
 from .algos import default_hyperparams, load_model_file, make_algo_env
 from .common.layout import SeatLayout
@@ -89,7 +87,7 @@ def load_checked_model(cfg: RunConfig, path: Path, venv):
     return model
 
 
-def open_model(cfg: RunConfig, path: Path, env_cfg: HighwayConfig | None = None):
+def open_model(cfg: RunConfig, path: Path, env_cfg: Any = None):
     """(VecEnv, model): the model at ``path`` on one env copy in this process, as it drives in
     evaluation (``env_cfg``: another scenario than the run's own). The VecEnv is closed if the
     model cannot be loaded."""
@@ -168,7 +166,7 @@ def run_trials(model, venv, trials: int, episodes: int, seed: int, deterministic
     return results
 
 
-def table_row(label: dict[str, Any], env_cfg: HighwayConfig, trials: int, episodes: int,
+def table_row(label: dict[str, Any], env_cfg: Any, trials: int, episodes: int,
               results: list[TrialResult], mode: str) -> dict[str, Any]:
     row: dict[str, Any] = {**label, "penetration": env_cfg.penetration,
                            "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
@@ -204,7 +202,7 @@ def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
     cfg = load_config(run_dir)
     validate_loaded(cfg, run_dir)
     env_cfg = cfg.scenario if profile is None else \
-        profile_env(profile, penetration=cfg.scenario.penetration)
+        scenario_of(cfg.scenario).config(profile, penetration=cfg.scenario.penetration)
     env_cfg = env_cfg.replace(**(env_overrides or {}))
     if gui:
         env_cfg = env_cfg.replace(render_mode="human", backend="traci")
@@ -241,10 +239,14 @@ def _evaluate_run(target: Path, trials: int, episodes: int, seed: int,
 
 
 class KeepPolicy:
-    """Keep speed, hold lane: what a policy that learned nothing about lanes does."""
+    """The scenario's keep action for every CAV (the highway's keep speed, hold lane): what a
+    policy that learned nothing about lanes does."""
+
+    def __init__(self, keep_action: int) -> None:
+        self.keep_action = keep_action
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True, action_masks=None):
-        return np.full(len(obs), KEEP_HOLD), None
+        return np.full(len(obs), self.keep_action), None
 
 
 class RandomLegalPolicy:
@@ -260,7 +262,7 @@ class RandomLegalPolicy:
 REFERENCE_POLICIES = ("keep", "random", "sumo", "sumo_own_route")
 
 
-def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, episodes: int = 20,
+def evaluate_reference(policy: str, env_cfg: Any, trials: int = 3, episodes: int = 20,
                        seed: int = 1000, show_progress: bool = True,
                        profile: str = "paper") -> dict[str, Any]:
     """A reference policy through the same protocol and table (no run folder): ``keep``,
@@ -274,7 +276,7 @@ def evaluate_reference(policy: str, env_cfg: HighwayConfig, trials: int = 3, epi
         env_cfg = env_cfg.replace(cav_control="sumo",
                                   sumo_task="own_route" if policy == "sumo_own_route" else "same")
     venv = make_vec_env(env_cfg, "dr", n_seats=env_cfg.n_slots, env_in_learner=True)
-    agent = RandomLegalPolicy(seed) if policy == "random" else KeepPolicy()
+    agent = RandomLegalPolicy(seed) if policy == "random" else KeepPolicy(scenario_of(env_cfg).keep_action)
     results = run_trials(agent, venv, trials, episodes, seed, desc=f"reference {policy}",
                          show_progress=show_progress)
     return table_row({"run": f"reference:{policy}", "checkpoint": "", "model": "", "algo": policy,

@@ -22,6 +22,7 @@ from __future__ import annotations
 from typing import Any
 
 from envs.highway.profiles import ENV_PROFILES, PROFILE_NAMES, check_profile, profile_env
+from envs.registry import DEFAULT_ENV_ID, scenario
 
 REWARD_PROFILES: dict[str, dict[str, Any]] = {
     "paper": {},
@@ -45,8 +46,12 @@ RUN_PROFILES: dict[str, dict[str, Any]] = {"paper": {}, "authors": {"n_seats": 2
 __all__ = ["PROFILE_NAMES", "ENV_PROFILES", "check_profile", "profile_env", "profile_settings"]
 
 
-def profile_settings(name: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(env fields, reward fields) that profile ``name`` sets (its hyperparameters:
-    ``sb3_diffrew.algos.profile_hyperparams``)."""
+def profile_settings(name: str, env_id: str = DEFAULT_ENV_ID) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(env fields, reward fields) that profile ``name`` sets on scenario ``env_id`` (its
+    hyperparameters: ``sb3_diffrew.algos.profile_hyperparams``)."""
     check_profile(name)
-    return dict(ENV_PROFILES[name]), dict(REWARD_PROFILES[name])
+    entry = scenario(env_id)
+    if name not in entry.profiles:
+        raise ValueError(f"profile {name!r} is not defined for env {env_id!r}: allowed are "
+                         f"{tuple(entry.profiles)}")
+    return dict(entry.profiles[name]), dict(REWARD_PROFILES[name])

@@ -25,6 +25,7 @@ from typing import Any
 import yaml
 
 from envs.highway.config import HighwayConfig
+from envs.registry import DEFAULT_ENV_ID, check_env_id, scenario
 
 from .common.layout import DEFAULT_SEATS
 from .rewards import RewardConfig, reward_label
@@ -55,6 +56,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
     where = str(Path(run_dir) / CONFIG_FILE)
     try:
         entry(cfg.algo)
+        check_env_id(cfg.env_id)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
     try:
@@ -159,6 +161,8 @@ class RunConfig:
     algo: str = "mappo"  # sb3_diffrew.algos.DEFAULT_ALGO (tested to agree)
     reward: str = "dr"
     profile: str = "paper"
+    env_id: str = DEFAULT_ENV_ID
+    """The scenario (``envs.registry``): its config type reads ``env``, its factory makes the env."""
     seed: int = 0
     episodes: int = 2000
     """The training budget in episodes (the budget of docs/learning.md's 3-seed comparisons)."""
@@ -195,9 +199,9 @@ class RunConfig:
     written for the reader, recomputed from the above whenever the run starts or resumes."""
 
     @property
-    def scenario(self) -> HighwayConfig:
-        """``env`` (config.yaml's fields of the scenario) as the validated HighwayConfig."""
-        return HighwayConfig.from_dict(self.env)
+    def scenario(self) -> Any:
+        """``env`` (config.yaml's fields of the scenario) as the validated config of ``env_id``."""
+        return scenario(self.env_id).config_type.from_dict(self.env)
 
     @property
     def decisions_per_episode(self) -> int:

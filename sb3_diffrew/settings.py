@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from envs.highway.config import HighwayConfig
+from envs.registry import scenario
 
 from .algos import default_hyperparams, profile_hyperparams
 from .profiles import RUN_PROFILES, profile_settings
@@ -20,17 +20,18 @@ from .rewards import RewardConfig
 from .run import RunConfig
 
 # RunConfig fields that change what is learned or how `best` is picked (compared with defaults)
-RUN_FIELDS = ("episodes", "n_seats", "horizon", "best_collision_bound", "seat_order", "decision_interval",
-              "vec_env", "eval_every", "eval_episodes")
+RUN_FIELDS = ("env_id", "episodes", "n_seats", "horizon", "best_collision_bound", "seat_order",
+              "decision_interval", "vec_env", "eval_every", "eval_episodes")
 NOT_SETTINGS = {"penetration", "sumo_seed", "render_mode", "backend"}  # the cell's key, or execution
 
 
 def profile_defaults(cfg: RunConfig) -> dict[str, Any]:
     """The flat ``name: value`` of what a run of ``cfg``'s algorithm, reward, profile and
     penetration resolves to with no other flag."""
-    env_p, reward_p = profile_settings(cfg.profile)
+    env_p, reward_p = profile_settings(cfg.profile, cfg.env_id)
     hp_p = profile_hyperparams(cfg.algo, cfg.profile)
-    env = HighwayConfig.from_dict({**env_p, "penetration": cfg.env.get("penetration", 0.5)})
+    penetration = cfg.env.get("penetration", 0.5)
+    env = scenario(cfg.env_id).config_type.from_dict({**env_p, "penetration": penetration})
     from .vec.seats import default_n_seats
 
     run = RunConfig()

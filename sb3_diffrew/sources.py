@@ -43,7 +43,7 @@ _REWARD = {
 }
 _RUN = {
     "config_version": "tooling", "algo": "tooling", "reward": "tooling", "profile": "tooling",
-    "seed": "tooling",
+    "env_id": "paper", "seed": "tooling",
     "episodes": "ours", "n_envs": "tooling", "n_seats": "measured", "device": "tooling",
     "checkpoint_every": "tooling", "eval_every": "measured", "eval_episodes": "measured",
     "horizon": "paper", "best_collision_bound": "measured", "seat_order": "beyond",

@@ -12,7 +12,7 @@ from envs.highway.highway import HighwayEnv
 from sb3_diffrew.cli import train
 from sb3_diffrew.metrics import MetricsAccumulator
 from sb3_diffrew.rewards import make_reward_env
-from sb3_diffrew.vec.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedEnv
 
 K = 5
 
@@ -28,7 +28,7 @@ def test_k_steps_per_decision_are_k_steps_of_the_lane_change_then_hold_lane():
     CAV's action for one step, then its speed action with hold lane for four; every other CAV
     keeps speed and lane. Same observations, summed rewards and episode metrics."""
     cfg = HighwayConfig(penetration=1.0, episode_steps=60)
-    coarse = SeatedHighway(cfg, "dr", n_seats=8, decision_interval=K)
+    coarse = SeatedEnv(cfg, "dr", n_seats=8, decision_interval=K)
     raw = make_reward_env(HighwayEnv(cfg), "dr")
     base = raw.unwrapped
     metrics = MetricsAccumulator(cfg.step_length, cfg.d_max)

@@ -9,13 +9,13 @@ import torch as th
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos import build_model, default_hyperparams, make_algo_env, per_decision
-from sb3_diffrew.vec.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedEnv
 
 # Entering at full speed, vehicles that keep speed and lane leave within a few hundred steps.
 FAST_EXITS = HighwayConfig(penetration=1.0, warmup_steps=100, depart_speed=None)
 
 
-def exits(env: SeatedHighway, steps: int):
+def exits(env: SeatedEnv, steps: int):
     """Drive ``keep`` for ``steps`` decisions; yields each step whose output holds an exit."""
     env.reset(seed=0)
     for _ in range(steps):
@@ -25,7 +25,7 @@ def exits(env: SeatedHighway, steps: int):
 
 
 def test_under_the_team_horizon_an_exit_ends_on_a_teammates_next_observation():
-    env = SeatedHighway(FAST_EXITS, "dr", n_seats=8, horizon="team")
+    env = SeatedEnv(FAST_EXITS, "dr", n_seats=8, horizon="team")
     seen = 0
     try:
         for out in exits(env, 300):
@@ -41,7 +41,7 @@ def test_under_the_team_horizon_an_exit_ends_on_a_teammates_next_observation():
 
 
 def test_under_the_vehicle_horizon_an_exit_is_terminal():
-    env = SeatedHighway(FAST_EXITS, "dr", n_seats=8, horizon="vehicle")
+    env = SeatedEnv(FAST_EXITS, "dr", n_seats=8, horizon="vehicle")
     seen = 0
     try:
         for out in exits(env, 300):

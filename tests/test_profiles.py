@@ -354,9 +354,9 @@ def test_local_q_l1_adds_a_local_head_pulled_towards_zero(real_qmix_batch):
 
 def test_position_seat_order_sorts_the_seats_by_position_every_step():
     from envs.highway.config import HighwayConfig
-    from sb3_diffrew.vec.seats import SeatedHighway
+    from sb3_diffrew.vec.seats import SeatedEnv
 
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=150), "dr", n_seats=8,
+    env = SeatedEnv(HighwayConfig(penetration=1.0, warmup_steps=150), "dr", n_seats=8,
                         seat_order="position")
     try:
         env.reset(seed=0)

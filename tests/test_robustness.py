@@ -645,9 +645,9 @@ def test_sigterm_during_training_writes_a_checkpoint_exits_130_and_resume_goes_o
 def test_an_env_worker_that_dies_raises_in_the_learner_instead_of_hanging(tmp_path):
     """A worker process killed mid-run (out of memory, a crash in SUMO): the learner's next
     step raises naming the worker, within seconds."""
-    from sb3_diffrew.vec.vec_env import HighwayVecEnv
+    from sb3_diffrew.vec.vec_env import SeatVecEnv
 
-    venv = HighwayVecEnv(HighwayConfig(penetration=0.5, episode_steps=20), "dr", n_envs=2, n_seats=4)
+    venv = SeatVecEnv(HighwayConfig(penetration=0.5, episode_steps=20), "dr", n_envs=2, n_seats=4)
     try:
         venv.reset()
         venv.step(np.full(venv.num_envs, 4))

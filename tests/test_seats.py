@@ -11,10 +11,10 @@ from stable_baselines3.common.vec_env import VecFrameStack
 
 from envs.highway.config import HighwayConfig
 from sb3_diffrew.algos.mappo import MAPPO
-from sb3_diffrew.vec.seats import SeatedHighway
+from sb3_diffrew.vec.seats import SeatedEnv
 
 
-def drive(env: SeatedHighway, steps: int):
+def drive(env: SeatedEnv, steps: int):
     """Keep speed and lane for ``steps`` decisions; yields each step's output and occupants."""
     out = env.reset(seed=0)
     for _ in range(steps):
@@ -25,7 +25,7 @@ def drive(env: SeatedHighway, steps: int):
 
 def test_a_seat_changes_vehicle_only_through_an_empty_decision():
     # Entering at full speed, "keep" vehicles leave within the run, so seats get reused.
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, depart_speed=None), "dr", n_seats=8)
+    env = SeatedEnv(HighwayConfig(penetration=1.0, warmup_steps=100, depart_speed=None), "dr", n_seats=8)
     reused = 0
     try:
         for out, before, after in drive(env, 400):
@@ -43,7 +43,7 @@ def test_a_seat_changes_vehicle_only_through_an_empty_decision():
 
 
 def test_cavs_without_a_seat_are_counted_and_kept_in_lane():
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100), "dr", n_seats=1)
+    env = SeatedEnv(HighwayConfig(penetration=1.0, warmup_steps=100), "dr", n_seats=1)
     summaries = []
     try:
         for out, _, _ in drive(env, 2 * env.base.config.episode_steps):
@@ -112,7 +112,7 @@ def test_sumo_restart_on_the_last_step_of_an_episode_frees_the_lost_vehicles_sea
     # (at the time limit seats are kept) and the next observation raised KeyError.
     import pytest
 
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr", n_seats=8)
+    env = SeatedEnv(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr", n_seats=8)
     try:
         env.reset(seed=0)
         for _ in range(29):
@@ -129,7 +129,7 @@ def test_sumo_restart_on_the_last_step_of_an_episode_frees_the_lost_vehicles_sea
 
 
 def test_cavs_without_a_slot_are_counted_in_the_episode_summary():
-    env = SeatedHighway(HighwayConfig(penetration=1.0, n_slots=2, episode_steps=60, flow_per_lane=600.0),
+    env = SeatedEnv(HighwayConfig(penetration=1.0, n_slots=2, episode_steps=60, flow_per_lane=600.0),
                         "dr", n_seats=2)
     try:
         env.reset(seed=0)

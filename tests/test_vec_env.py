@@ -171,9 +171,9 @@ def test_a_seat_step_crosses_the_pipe_unchanged():
     import pickle
     from multiprocessing.reduction import ForkingPickler
 
-    from sb3_diffrew.vec.seats import SeatedHighway
+    from sb3_diffrew.vec.seats import SeatedEnv
 
-    env = SeatedHighway(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr",
+    env = SeatedEnv(HighwayConfig(penetration=1.0, warmup_steps=100, episode_steps=30), "dr",
                         n_seats=8, with_state=True)
     try:
         out, rng = env.reset(seed=0), np.random.default_rng(0)

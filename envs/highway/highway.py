@@ -17,8 +17,15 @@ from .config import MAX_SEED, OBJECTIVES, HighwayConfig
 from .scenario import EXIT_EDGES
 from .traffic import SumoTraffic
 
+N_ACTIONS = 9  # 3 lateral (right, hold, left) x 3 longitudinal (slow, keep, speed up)
 KEEP_HOLD = 4  # action index of "keep speed, hold lane"
-ONLY_KEEP_HOLD = np.eye(9, dtype=bool)[KEEP_HOLD]
+ONLY_KEEP_HOLD = np.eye(N_ACTIONS, dtype=bool)[KEEP_HOLD]
+HOLD_LANE_OFFSET = 3  # action 3 * lat + lon with lat = 1: hold lane
+
+
+def repeat_action(action: int) -> int:
+    """A decision's action in its later simulation steps: the same speed action, hold lane."""
+    return HOLD_LANE_OFFSET + int(action) % 3
 
 
 class SlotStep(NamedTuple):
@@ -69,7 +76,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         self.obs_dim = ob.obs_dim(cfg.max_neighbours)
         self.state_dim = cfg.n_slots * (1 + ob.N_OWN) + cfg.n_lanes + 1
         self._obs_space = spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32)
-        self._act_space = spaces.Discrete(9)
+        self._act_space = spaces.Discrete(N_ACTIONS)
         self.state_space = spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32)
         self._in_target = np.array(  # (goal, lane) -> is a target lane of that goal
             [[lane in cfg.target_lanes[o] for lane in range(cfg.n_lanes)] for o in OBJECTIVES])
@@ -204,6 +211,13 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
         if live:
             per_slot[live, 1:] = np.stack([self._last_rows[k][: ob.N_OWN] for k in live])
         return np.concatenate([per_slot.ravel(), self.traffic_state()])
+
+    def team_state(self, seat_obs: np.ndarray, occupied: np.ndarray) -> np.ndarray:
+        """A vector layer's global state from its seats' observations (rows) and occupancy:
+        per seat [occupied, its 10 own features], then ``traffic_state()``."""
+        flags = occupied.reshape(-1, 1).astype(np.float32)
+        per_seat = np.concatenate([flags, seat_obs[:, : ob.N_OWN]], axis=1)
+        return np.concatenate([per_seat.ravel(), self.traffic_state()]).astype(np.float32)
 
     def traffic_state(self) -> np.ndarray:
         """The traffic part of ``state()``: vehicles per lane / 10, mean speed / v_max."""

@@ -24,8 +24,9 @@ from rich.console import Console
 from rich.table import Table
 
 from envs.highway.config import MAX_SEED, HighwayConfig
-from envs.highway.profiles import PROFILE_NAMES, profile_env
+from envs.highway.profiles import PROFILE_NAMES
 from envs.highway.sumo_backend import check_display
+from envs.registry import scenario, scenario_of
 from sb3_diffrew.evaluation import (
     REFERENCE_POLICIES,
     CheckpointError,
@@ -189,11 +190,12 @@ def main(argv: list[str] | None = None) -> int:
                                          profile=args.profile, num_threads=args.num_threads))
             cfg = load_config(find_run_dir(target))
             env_cfg = cfg.scenario if args.profile is None else \
-                profile_env(args.profile, penetration=cfg.scenario.penetration)
+                scenario_of(cfg.scenario).config(args.profile, penetration=cfg.scenario.penetration)
             env_configs.append((rows[-1]["profile"], env_cfg.replace(**overrides)))
         wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
         if not env_configs:
-            env_configs = [(args.profile or "paper", profile_env(args.profile or "paper", **overrides))]
+            # references alone: the default scenario
+            env_configs = [(args.profile or "paper", scenario().config(args.profile or "paper", **overrides))]
         unique = {json.dumps(c.to_dict(), sort_keys=True): (name, c) for name, c in env_configs}
         for name, env_cfg in unique.values():
             for policy in wanted:

@@ -23,9 +23,8 @@ from typing import Any
 
 import yaml
 
-from envs.highway.config import HighwayConfig
-from envs.highway.observation import obs_dim
 from envs.highway.sumo_backend import check_display
+from envs.registry import DEFAULT_ENV_ID, check_env_id, env_ids, scenario
 from sb3_diffrew.algos import (
     ALGO_NAMES,
     check_hyperparams,
@@ -84,6 +83,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[argparse.Namespace, argpa
     p.add_argument("--profile", choices=PROFILE_NAMES, default="paper",
                    help="settings profile: paper (the paper's text; the authors' code where it is "
                         "silent) or authors (what their released code ran); flags and --set override it")
+    p.add_argument("--env", dest="env_id", default=DEFAULT_ENV_ID,
+                   help=f"scenario: {', '.join(env_ids())}, or package.module:id for one that module "
+                        "registers (envs.registry); its config fields are --set env.NAME=VALUE")
     p.add_argument("--penetration", type=float, default=None,
                    help="CAV share of inserted vehicles, in [0, 1] (default: the profile's, 0.5)")
     p.add_argument("--flow-per-lane", type=float, default=None,
@@ -188,7 +190,7 @@ def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
 # The config.yaml keys a --config file may set that are flags too (the flag, if given, wins).
 DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)  # a full disk, a quota, a read-only mount
 
-FILE_FLAGS = ("algo", "reward", "profile", "seed", "episodes", "n_envs", "n_seats", "device",
+FILE_FLAGS = ("algo", "reward", "profile", "env_id", "seed", "episodes", "n_envs", "n_seats", "device",
               "checkpoint_every", "eval_every", "eval_episodes", "video_every", "decision_interval",
               "seat_order", "vec_env", "horizon", "best_collision_bound")
 FILE_SECTIONS = ("env", "reward_config", "hyperparams")
@@ -249,13 +251,16 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
     base = base or {key: {} for key in FILE_SECTIONS}
     overrides = parse_overrides(args.set)
     check_reward(args.reward)  # a user's reward imports now, or exits 2
-    env_profile, reward_profile = profile_settings(args.profile)
+    check_env_id(args.env_id)  # a user's scenario too
+    env_profile, reward_profile = profile_settings(args.profile, args.env_id)
     hp_profile = profile_hyperparams(args.algo, args.profile)
     flags = {k: v for k, v in (("penetration", args.penetration), ("flow_per_lane", args.flow_per_lane))
              if v is not None}
     # defaults < profile < flags and --set. Resolved: every field with its value, defaults
     # included, so config.yaml says it all.
-    env_config = HighwayConfig.from_dict({**env_profile, **base["env"], **flags, **overrides["env"]})
+    env_scenario = scenario(args.env_id)
+    env_config = env_scenario.config_type.from_dict({**env_profile, **base["env"], **flags,
+                                                     **overrides["env"]})
     env = env_config.to_dict()
     reward_config = RewardConfig.from_dict({**reward_profile, **base["reward_config"],
                                             **overrides["reward_config"]}).to_dict()
@@ -286,7 +291,7 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
             RUN_PROFILES[args.profile].get("n_seats") or default_n_seats(env_config)
     check_n_seats(n_seats, env_config)
     decisions = env_config.episode_steps // args.decision_interval
-    check_memory(args.algo, hyperparams, obs_dim(env_config.max_neighbours),
+    check_memory(args.algo, hyperparams, env_scenario.obs_dim(env_config),
                  seat_state_dim(env_config, n_seats), n_seats, decisions)
     if args.vec_env == "supersuit" and (args.decision_interval != 1 or args.seat_order != "stable"):
         raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not to "
@@ -296,8 +301,8 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
     bound = args.best_collision_bound
     bound = None if bound is None or bound < 0 else float(bound)
     check_collision_bound(bound)
-    return RunConfig(algo=args.algo, reward=args.reward, profile=args.profile, seed=args.seed,
-                     episodes=episodes,
+    return RunConfig(algo=args.algo, reward=args.reward, profile=args.profile, env_id=args.env_id,
+                     seed=args.seed, episodes=episodes,
                      n_envs=args.n_envs, n_seats=n_seats, device=args.device,
                      checkpoint_every=args.checkpoint_every,
                      eval_every=args.eval_every, eval_episodes=args.eval_episodes,

@@ -5,7 +5,7 @@ An algorithm hands :meth:`GroupStepper.decide` a function ``act(rows, obs, masks
 for the rows of one group; the stepper waits for the group's copies, calls it, sends the
 actions, and goes on to the next group. ``env.step_wait()`` then returns the whole step
 through every wrapper, as if ``step_async`` had sent it. Only the seat VecEnv can step part
-of its copies (``HighwayVecEnv.copy_groups``), and only through wrappers that either leave the
+of its copies (``SeatVecEnv.copy_groups``), and only through wrappers that either leave the
 observations and masks as they are (a class flag ``keeps_observations``) or can give a group's
 observations as they will return them (a method ``group_observations(rows, obs)``: the central
 critic's appended global state).

@@ -12,9 +12,10 @@ extra signal:
 - a freed seat stays empty for one decision, so a seat's occupant changes only through an
   empty decision: no value is bootstrapped and no GRU memory is carried from one vehicle to
   the next (QMIX resets a seat's memory after an empty decision);
-- a CAV that finds no free seat is driven by ``keep speed, hold lane`` (action 4) until a seat
-  frees, then it is seated; such decisions are counted (``unseated_steps`` in the episode
-  summary, ``charts/unseated_share`` in TensorBoard), never hidden;
+- a CAV that finds no free seat is driven by the scenario's ``keep_action`` (the highway's
+  ``keep speed, hold lane``, action 4) until a seat frees, then it is seated; such decisions
+  are counted (``unseated_steps`` in the episode summary, ``charts/unseated_share`` in
+  TensorBoard), never hidden;
 - at the 180th step every seat is truncated; the traffic goes on and vehicles keep their seats.
 
 What a seat's return runs to when its vehicle leaves (``horizon``):
@@ -29,8 +30,12 @@ What a seat's return runs to when its vehicle leaves (``horizon``):
   the road: under positive rewards that pays a CAV for its time on the road, under negative
   ones for leaving early.
 
-An empty seat has an all-zero observation, reward 0 and one legal action (4), so it never
-contributes a policy gradient or a replay transition.
+An empty seat has an all-zero observation, reward 0 and one legal action (``keep_action``), so
+it never contributes a policy gradient or a replay transition.
+
+The seat layer knows its env only through the env seam (``envs.registry``): the scenario of
+the config it is given makes the env and says its sizes, its keep action, the action a
+decision repeats in its later simulation steps and the global state (``team_state``).
 """
 
 from __future__ import annotations
@@ -40,15 +45,11 @@ from typing import Any
 
 import numpy as np
 
-from envs.highway import observation as ob
-from envs.highway.config import HighwayConfig
-from envs.highway.highway import KEEP_HOLD, ONLY_KEEP_HOLD, HighwayEnv
+from envs.registry import scenario_of
 
 from ..common.layout import DEFAULT_SEATS
 from ..rewards import RewardConfig, make_reward_env
 from .episodes import EpisodeAccount
-
-HOLD_LANE_OFFSET = 3  # action 3 * lat + lon with lat = 1: hold lane
 
 
 @dataclass
@@ -59,7 +60,7 @@ class SeatStep:
     rewards: np.ndarray  # (M,) float32
     terminated: np.ndarray  # (M,) bool: the seat's vehicle left the road
     truncated: np.ndarray  # (M,) bool: the episode's time limit, or a vehicle lost in a restart
-    masks: np.ndarray  # (M, 9) bool, for the next decision
+    masks: np.ndarray  # (M, n_actions) bool, for the next decision
     state: np.ndarray | None  # global state for the next decision (with_state only)
     terminal_obs: dict[int, np.ndarray]  # seat -> last observation, for done seats
     exits: dict[int, str]  # seat -> exit outcome, for terminated seats
@@ -93,7 +94,7 @@ class SeatStep:
         self.state = rest[(4 + n_act) * m:] if has_state else None
 
 
-def check_n_seats(n_seats: int, env_config: HighwayConfig) -> None:
+def check_n_seats(n_seats: int, env_config: Any) -> None:
     """Seats must be a positive integer no larger than the env's slots."""
     if isinstance(n_seats, bool) or not isinstance(n_seats, int) \
             or not 1 <= n_seats <= env_config.n_slots:
@@ -123,14 +124,14 @@ def check_horizon(horizon: str) -> None:
                          "when the vehicle leaves)")
 
 
-def check_decision_interval(k: int, env_config: HighwayConfig) -> None:
+def check_decision_interval(k: int, env_config: Any) -> None:
     """Simulation steps per decision: a positive integer dividing the episode's steps."""
     if isinstance(k, bool) or not isinstance(k, int) or k < 1 or env_config.episode_steps % k:
         raise ValueError(f"decision_interval={k!r} is not allowed: give a positive integer that divides "
                          f"episode_steps ({env_config.episode_steps}); 1 is the paper's decision every step")
 
 
-def default_n_seats(env_config: HighwayConfig) -> int:
+def default_n_seats(env_config: Any) -> int:
     """Seats when none are asked for. Measured with 25 slots, CAVs entering at 5 m/s and every
     CAV keeping speed and lane (the worst case, `benchmarks/seat_capacity.py`): 8 seats leave
     2.5 / 10.3 / 27.4 / 42.4 % of decisions unseated at 25 / 50 / 75 / 100 % penetration, 20
@@ -139,15 +140,15 @@ def default_n_seats(env_config: HighwayConfig) -> int:
     return min(8 if env_config.penetration <= 0.5 else 20, env_config.n_slots)
 
 
-def seat_state_dim(env_config: HighwayConfig, n_seats: int) -> int:
-    """Per seat [occupied, 10 own features], then vehicles per lane / 10 and mean speed."""
-    return n_seats * (1 + ob.N_OWN) + env_config.n_lanes + 1
+def seat_state_dim(env_config: Any, n_seats: int) -> int:
+    """The global state's size with ``n_seats`` seats (the scenario's ``state_dim``)."""
+    return scenario_of(env_config).state_dim(env_config, n_seats)
 
 
-class SeatedHighway:
-    """The highway env with a reward wrapper, seen through ``n_seats`` seats (module docstring)."""
+class SeatedEnv:
+    """A scenario's env with a reward wrapper, seen through ``n_seats`` seats (module docstring)."""
 
-    def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
+    def __init__(self, env_config: Any, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_seats: int = DEFAULT_SEATS,
                  with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable",
                  horizon: str = "team") -> None:
@@ -156,7 +157,8 @@ class SeatedHighway:
         check_seat_order(seat_order)
         check_horizon(horizon)
         self.decision_interval, self.seat_order, self.horizon = decision_interval, seat_order, horizon
-        self.base = HighwayEnv(env_config)
+        self.scenario = scenario_of(env_config)
+        self.base = self.scenario.make_env(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
         self.n_seats, self.with_state = n_seats, with_state
         self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
@@ -164,7 +166,7 @@ class SeatedHighway:
         self._seat_of: dict[int, int] = {}  # env slot (agent cav_k) -> seat
         self._occupant: list[int | None] = [None] * n_seats
         self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
-        self._empty_masks = np.tile(ONLY_KEEP_HOLD, (n_seats, 1))
+        self._empty_masks = np.tile(self.scenario.keep_mask(), (n_seats, 1))
         self._account = EpisodeAccount(self.base, n_seats)
 
     def _new_episode(self) -> None:
@@ -172,7 +174,7 @@ class SeatedHighway:
 
     # --- the two calls ------------------------------------------------------------------
     # Seats are keyed by the env's slot k (agent ``cav_k``): the copy steps the env by slot
-    # (``HighwayEnv.step_slots``) and reads the rewards from the reward wrapper directly, the
+    # (``SlotEnv.step_slots``) and reads the rewards from the reward wrapper directly, the
     # same step, record and rewards as the PettingZoo API without its per-agent dicts.
     def reset(self, seed: int | None = None, options: dict | None = None) -> SeatStep:
         if seed is not None:  # a new simulation: nobody holds a seat
@@ -192,11 +194,12 @@ class SeatedHighway:
         acted = np.zeros(self.n_seats, dtype=bool)
         terminal_obs, exits, done_seats, freed = {}, {}, {}, set()
         team, entered = float("nan"), []
+        repeat = self.scenario.repeat_action
         for sub in range(self.decision_interval):
             if sub == 0:
                 acts = {k: int(actions[seat]) for k, seat in self._seat_of.items()}
-            else:  # the same speed action, hold lane
-                acts = {k: HOLD_LANE_OFFSET + int(actions[seat]) % 3 for k, seat in self._seat_of.items()}
+            else:  # the scenario's repeat (the highway: the same speed action, hold lane)
+                acts = {k: repeat(int(actions[seat])) for k, seat in self._seat_of.items()}
             out = base.step_slots(acts)
             record = base.step_record
             per_cav, components = self.env.rewards_of(record) if out.acting else ([], {})
@@ -305,11 +308,9 @@ class SeatedHighway:
         return bootstrap
 
     def _state(self, seat_obs: np.ndarray) -> np.ndarray:
-        occupied = np.zeros((self.n_seats, 1), dtype=np.float32)
+        occupied = np.zeros(self.n_seats, dtype=np.float32)
         occupied[list(self._seat_of.values())] = 1.0
-        traffic = self.base.traffic_state()
-        per_seat = np.concatenate([occupied, seat_obs[:, : ob.N_OWN]], axis=1)
-        return np.concatenate([per_seat.ravel(), traffic]).astype(np.float32)
+        return self.base.team_state(seat_obs, occupied)
 
     def close(self) -> None:
         self.env.close()
@@ -318,5 +319,5 @@ class SeatedHighway:
         return self.base.render()
 
 
-__all__ = ["HORIZONS", "KEEP_HOLD", "SEAT_ORDERS", "SeatStep", "SeatedHighway", "check_decision_interval",
+__all__ = ["HORIZONS", "SEAT_ORDERS", "SeatStep", "SeatedEnv", "check_decision_interval",
            "check_horizon", "check_n_seats", "check_seat_order", "seat_state_dim"]

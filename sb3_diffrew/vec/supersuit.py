@@ -25,9 +25,7 @@ import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from envs.highway.config import HighwayConfig
-from envs.highway.fixed_agents import fixed_agents
-from envs.highway.highway import HighwayEnv
+from envs.registry import scenario_of
 
 from ..common.layout import SeatLayout
 from ..rewards import RewardConfig, make_reward_env
@@ -65,11 +63,14 @@ class SB3Signals(BaseParallelWrapper):
         return obs, rewards, terms, truncs, infos
 
 
-def supersuit_parallel_env(env_config: HighwayConfig, reward: Any = "dr",
+def supersuit_parallel_env(env_config: Any, reward: Any = "dr",
                            reward_config: RewardConfig | None = None) -> SB3Signals:
     """The PettingZoo env that SuperSuit vectorises: reward, every slot an agent, SB3's signals."""
-    env = make_reward_env(HighwayEnv(env_config), reward, reward_config or RewardConfig())
-    return SB3Signals(fixed_agents(env))
+    entry = scenario_of(env_config)
+    if entry.fixed_agents is None:
+        raise ValueError(f"env {entry.id!r} has no fixed_agents wrapper: it cannot take --vec-env supersuit")
+    env = make_reward_env(entry.parallel_env(env_config), reward, reward_config or RewardConfig())
+    return SB3Signals(entry.fixed_agents(env))
 
 
 class SuperSuitVecEnv(VecEnvWrapper):
@@ -114,7 +115,7 @@ class SuperSuitVecEnv(VecEnvWrapper):
             self._masks[i] = np.asarray(info["action_mask"], dtype=bool)
 
     def action_masks(self) -> np.ndarray:
-        """(num_envs, 9) legal actions for the next decision."""
+        """(num_envs, n_actions) legal actions for the next decision."""
         return self._masks.copy()
 
     def episode_ends(self) -> np.ndarray:
@@ -135,7 +136,7 @@ class SuperSuitVecEnv(VecEnvWrapper):
         return self.venv.get_attr(attr_name, indices)
 
 
-def make_supersuit_vec_env(env_config: HighwayConfig, reward: Any = "dr",
+def make_supersuit_vec_env(env_config: Any, reward: Any = "dr",
                            reward_config: RewardConfig | None = None, n_envs: int = 1) -> SuperSuitVecEnv:
     """``n_envs`` copies through SuperSuit, each in its own process (libsumo: one per process)."""
     import supersuit as ss

@@ -36,14 +36,13 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from envs.highway import observation as ob
-from envs.highway.config import HighwayConfig
+from envs.registry import scenario_of
 
 from ..common.layout import DEFAULT_SEATS, SeatLayout
 from ..rewards import RewardConfig
 from ..rewards.wrappers import RewardError
 from .seats import (
-    SeatedHighway,
+    SeatedEnv,
     SeatStep,
     check_decision_interval,
     check_horizon,
@@ -63,7 +62,7 @@ def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
             os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
         except OSError:
             pass
-    env = SeatedHighway(**env_args)
+    env = SeatedEnv(**env_args)
     try:
         while True:
             message = conn.recv_bytes()
@@ -102,7 +101,7 @@ class _LocalCopy:
     """One copy in this process, with the worker's send/recv shape."""
 
     def __init__(self, env_args: dict[str, Any]) -> None:
-        self.env = SeatedHighway(**env_args)
+        self.env = SeatedEnv(**env_args)
         self._result: SeatStep | None = None
 
     def send(self, message) -> None:
@@ -165,10 +164,10 @@ class _RemoteCopy:
         self.conn.close()
 
 
-class HighwayVecEnv(VecEnv):
-    """``n_envs`` highway copies with ``n_seats`` seats each, as one SB3 VecEnv."""
+class SeatVecEnv(VecEnv):
+    """``n_envs`` copies of a scenario's env with ``n_seats`` seats each, as one SB3 VecEnv."""
 
-    def __init__(self, env_config: HighwayConfig, reward: Any = "dr",
+    def __init__(self, env_config: Any, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  n_seats: int = DEFAULT_SEATS, with_state: bool = False,
                  env_in_learner: bool = False, decision_interval: int = 1,
@@ -189,10 +188,10 @@ class HighwayVecEnv(VecEnv):
         self.episode_steps = env_config.episode_steps // decision_interval
         self.step_length = env_config.step_length
         self.state_dim = seat_state_dim(env_config, n_seats)
-        obs_dim = ob.obs_dim(env_config.max_neighbours)
-        obs_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+        entry = scenario_of(env_config)
+        obs_space = spaces.Box(-np.inf, np.inf, (entry.obs_dim(env_config),), np.float32)
         self._render_mode = env_config.render_mode
-        super().__init__(n_envs * n_seats, obs_space, spaces.Discrete(9))
+        super().__init__(n_envs * n_seats, obs_space, spaces.Discrete(entry.n_actions))
         self.copies: list[Any] = []
         if n_envs > int(env_in_learner):
             # fork: the learner holds no SUMO yet, and a forked worker starts in milliseconds.
@@ -207,8 +206,8 @@ class HighwayVecEnv(VecEnv):
         # The workers get their messages first, so they step while this process steps its copy.
         self._send_order = sorted(range(n_envs), key=lambda c: isinstance(self.copies[c], _LocalCopy))
         n = self.num_envs
-        self._obs = np.zeros((n, obs_dim), dtype=np.float32)
-        self._masks = np.ones((n, 9), dtype=bool)
+        self._obs = np.zeros((n, obs_space.shape[0]), dtype=np.float32)
+        self._masks = np.ones((n, entry.n_actions), dtype=bool)
         self._states = np.zeros((n_envs, self.state_dim), dtype=np.float32)
         self._team = np.full(n_envs, np.nan)
         self._acted = np.zeros(n, dtype=bool)
@@ -368,7 +367,7 @@ class HighwayVecEnv(VecEnv):
 
     # --- beyond SB3 ------------------------------------------------------------------------
     def action_masks(self) -> np.ndarray:
-        """(num_envs, 9) legal actions for the next decision."""
+        """(num_envs, n_actions) legal actions for the next decision."""
         return self._masks.copy()
 
     def episode_ends(self) -> np.ndarray:
@@ -389,11 +388,11 @@ class HighwayVecEnv(VecEnv):
         return self._states.copy()
 
 
-def make_vec_env(env_config: HighwayConfig, reward: Any = "dr",
+def make_vec_env(env_config: Any, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
                  with_state: bool = False, n_seats: int = DEFAULT_SEATS,
                  env_in_learner: bool = False, decision_interval: int = 1,
-                 seat_order: str = "stable", horizon: str = "team") -> HighwayVecEnv:
+                 seat_order: str = "stable", horizon: str = "team") -> SeatVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
-    return HighwayVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, env_in_learner,
+    return SeatVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, env_in_learner,
                          decision_interval, seat_order, horizon)
