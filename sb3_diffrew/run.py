@@ -27,8 +27,8 @@ import yaml
 from envs.highway.config import HighwayConfig
 from envs.registry import DEFAULT_ENV_ID, check_env_id, scenario
 
-from .common.layout import DEFAULT_SEATS
 from .rewards import RewardConfig, reward_label
+from .vec.seats import SeatConfig
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_DIR = "checkpoints"
@@ -65,10 +65,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
         check_hyperparams(cfg.algo, cfg.hyperparams)
         check_seed(cfg.seed, "seed")
         check_vec_env(cfg.vec_env, cfg.algo, cfg.reward)
-        from .vec.seats import check_decision_interval, check_seat_order
-
-        check_decision_interval(cfg.decision_interval, cfg.scenario)
-        check_seat_order(cfg.seat_order)
+        cfg.seats.for_env(cfg.scenario)
         check_run_horizon(cfg.horizon, cfg.algo, cfg.vec_env)
         if cfg.vec_env == "supersuit" and cfg.n_seats != cfg.scenario.n_slots:
             raise ValueError(f"n_seats={cfg.n_seats!r} with vec_env supersuit: its rows are the env's "
@@ -167,22 +164,22 @@ class RunConfig:
     episodes: int = 2000
     """The training budget in episodes (the budget of docs/learning.md's 3-seed comparisons)."""
     n_envs: int = 4
-    n_seats: int = DEFAULT_SEATS
+    n_seats: int = SeatConfig.n_seats
     device: str = "cpu"
     checkpoint_every: int = 50
     eval_every: int = 200
     eval_episodes: int = 20
-    horizon: str = "team"
+    horizon: str = SeatConfig.horizon
     """What a leaving CAV's return runs to (``sb3_diffrew.vec.seats.HORIZONS``): ``team``, the team's
     reward to the team's episode end (the paper's team problem), or ``vehicle``, until it
     leaves. QMIX learns the team's value over the episode: ``team`` only."""
     best_collision_bound: float | None = 0.01
     """``best`` is the most successful training-time evaluation among those with at most this
     many collisions per CAV (none within it: the fewest collisions); None: success alone."""
-    seat_order: str = "stable"
+    seat_order: str = SeatConfig.seat_order
     """How seats follow the CAVs (``sb3_diffrew.vec.seats.SEAT_ORDERS``): ``stable`` or the
     authors' ``position`` (re-sorted every step; looks like a bug, off in every profile)."""
-    decision_interval: int = 1
+    decision_interval: int = SeatConfig.decision_interval
     """Simulation steps per decision of the learner (1: the paper's decision every 0.1 s;
     k > 1: the action's lane change in the first of k steps, its speed action in all of them,
     beyond the paper; ``sb3_diffrew.vec.seats``)."""
@@ -202,6 +199,12 @@ class RunConfig:
     def scenario(self) -> Any:
         """``env`` (config.yaml's fields of the scenario) as the validated config of ``env_id``."""
         return scenario(self.env_id).config_type.from_dict(self.env)
+
+    @property
+    def seats(self) -> SeatConfig:
+        """The seat layer's settings (``n_seats``, ``decision_interval``, ``seat_order``,
+        ``horizon``) as the checked SeatConfig."""
+        return SeatConfig(self.n_seats, self.decision_interval, self.seat_order, self.horizon)
 
     @property
     def decisions_per_episode(self) -> int:

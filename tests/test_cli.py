@@ -126,6 +126,8 @@ def test_non_editable_install_gives_commands_that_train_sweep_and_report(tmp_pat
 
     where = run("python", "-c", "import sb3_diffrew, envs; print(sb3_diffrew.__file__, envs.__file__)")
     assert where.returncode == 0 and str(ROOT) not in where.stdout and str(venv) in where.stdout
+    # PEP 561: type checkers read the installed package's hints
+    assert (Path(where.stdout.split()[0]).parent / "py.typed").is_file()
     done = run("sb3-diffrew-sweep", "--name", "tiny", "--algos", "ippo", "--rewards", "dr",
                "--penetrations", "0.5", "--seeds", "0", "--episodes", "1", "--eval-trials", "1",
                "--eval-episodes", "1", "--n-envs", "1", "--set", "env.warmup_steps=20",

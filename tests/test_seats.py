@@ -347,3 +347,27 @@ def test_rollouts_pipeline_only_through_wrappers_that_keep_or_view_the_observati
             assert pipeline_groups(VecFrameStack(env, 2)) is None  # stacks observations
         finally:
             env.close()
+
+
+def test_seat_settings_are_checked_when_made_and_have_one_set_of_defaults():
+    import inspect
+
+    from sb3_diffrew.run import RunConfig
+    from sb3_diffrew.vec.seats import SeatConfig
+    from sb3_diffrew.vec.stack import build_vec_stack
+    from sb3_diffrew.vec.vec_env import SeatVecEnv, make_vec_env
+
+    for bad in ({"n_seats": 0}, {"n_seats": True}, {"decision_interval": 0}, {"seat_order": "random"},
+                {"horizon": "forever"}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SeatConfig(**bad)
+    with pytest.raises(ValueError, match=r"1..n_slots \(25\)"):
+        SeatConfig(n_seats=26).for_env(HighwayConfig())
+    with pytest.raises(ValueError, match="divides episode_steps"):
+        SeatConfig(decision_interval=7).for_env(HighwayConfig())
+    defaults = SeatConfig()
+    assert RunConfig().seats == defaults
+    for target in (SeatedEnv, SeatVecEnv, make_vec_env, build_vec_stack):
+        params = inspect.signature(target).parameters
+        for name in ("n_seats", "decision_interval", "seat_order", "horizon"):
+            assert params[name].default == getattr(defaults, name), (target, name)

@@ -61,8 +61,8 @@ from sb3_diffrew.trackers import TRACKERS, check_tracker
 from sb3_diffrew.vec.seats import (
     HORIZONS,
     SEAT_ORDERS,
+    SeatConfig,
     check_decision_interval,
-    check_n_seats,
     default_n_seats,
     seat_state_dim,
 )
@@ -289,14 +289,14 @@ def build_config(args: argparse.Namespace, base: dict[str, dict] | None = None) 
     else:
         n_seats = args.n_seats if args.n_seats is not None else \
             RUN_PROFILES[args.profile].get("n_seats") or default_n_seats(env_config)
-    check_n_seats(n_seats, env_config)
+    horizon = args.horizon or ("vehicle" if args.vec_env == "supersuit" else "team")
+    SeatConfig(n_seats, args.decision_interval, args.seat_order, horizon).for_env(env_config)
     decisions = env_config.episode_steps // args.decision_interval
     check_memory(args.algo, hyperparams, env_scenario.obs_dim(env_config),
                  seat_state_dim(env_config, n_seats), n_seats, decisions)
     if args.vec_env == "supersuit" and (args.decision_interval != 1 or args.seat_order != "stable"):
         raise ValueError("--decision-interval and --seat-order apply to the seat VecEnv, not to "
                          "--vec-env supersuit's rows: leave them at their defaults, or use --vec-env seats")
-    horizon = args.horizon or ("vehicle" if args.vec_env == "supersuit" else "team")
     check_run_horizon(horizon, args.algo, args.vec_env)
     bound = args.best_collision_bound
     bound = None if bound is None or bound < 0 else float(bound)

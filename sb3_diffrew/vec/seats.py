@@ -131,6 +131,38 @@ def check_decision_interval(k: int, env_config: Any) -> None:
                          f"episode_steps ({env_config.episode_steps}); 1 is the paper's decision every step")
 
 
+@dataclass(frozen=True)
+class SeatConfig:
+    """The seat layer's settings, checked when made; :meth:`for_env` checks them against a
+    scenario's config too. The one place their defaults live (``RunConfig``, the VecEnvs and
+    the stack take theirs from here)."""
+
+    n_seats: int = DEFAULT_SEATS
+    """Learner rows per env copy: 1 to the env's slots."""
+    decision_interval: int = 1
+    """Simulation steps per decision (1: the paper's decision every 0.1 s); divides the episode."""
+    seat_order: str = "stable"
+    """How seats follow the CAVs (``SEAT_ORDERS``)."""
+    horizon: str = "team"
+    """What a leaving CAV's return runs to (``HORIZONS``, module docstring)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_seats, bool) or not isinstance(self.n_seats, int) or self.n_seats < 1:
+            raise ValueError(f"n_seats={self.n_seats!r} is out of range: allowed is 1..n_slots")
+        if isinstance(self.decision_interval, bool) or not isinstance(self.decision_interval, int) \
+                or self.decision_interval < 1:
+            raise ValueError(f"decision_interval={self.decision_interval!r} is not allowed: give a positive "
+                             "integer that divides episode_steps; 1 is the paper's decision every step")
+        check_seat_order(self.seat_order)
+        check_horizon(self.horizon)
+
+    def for_env(self, env_config: Any) -> SeatConfig:
+        """Itself, once its seats and decision interval fit ``env_config``; ValueError if not."""
+        check_n_seats(self.n_seats, env_config)
+        check_decision_interval(self.decision_interval, env_config)
+        return self
+
+
 def default_n_seats(env_config: Any) -> int:
     """Seats when none are asked for. Measured with 25 slots, CAVs entering at 5 m/s and every
     CAV keeping speed and lane (the worst case, `benchmarks/seat_capacity.py`): 8 seats leave
@@ -149,13 +181,10 @@ class SeatedEnv:
     """A scenario's env with a reward wrapper, seen through ``n_seats`` seats (module docstring)."""
 
     def __init__(self, env_config: Any, reward: Any = "dr",
-                 reward_config: RewardConfig | None = None, n_seats: int = DEFAULT_SEATS,
-                 with_state: bool = False, decision_interval: int = 1, seat_order: str = "stable",
-                 horizon: str = "team") -> None:
-        check_n_seats(n_seats, env_config)
-        check_decision_interval(decision_interval, env_config)
-        check_seat_order(seat_order)
-        check_horizon(horizon)
+                 reward_config: RewardConfig | None = None, n_seats: int = SeatConfig.n_seats,
+                 with_state: bool = False, decision_interval: int = SeatConfig.decision_interval,
+                 seat_order: str = SeatConfig.seat_order, horizon: str = SeatConfig.horizon) -> None:
+        self.seats = SeatConfig(n_seats, decision_interval, seat_order, horizon).for_env(env_config)
         self.decision_interval, self.seat_order, self.horizon = decision_interval, seat_order, horizon
         self.scenario = scenario_of(env_config)
         self.base = self.scenario.make_env(env_config)
@@ -319,5 +348,5 @@ class SeatedEnv:
         return self.base.render()
 
 
-__all__ = ["HORIZONS", "SEAT_ORDERS", "SeatStep", "SeatedEnv", "check_decision_interval",
+__all__ = ["HORIZONS", "SEAT_ORDERS", "SeatConfig", "SeatStep", "SeatedEnv", "check_decision_interval",
            "check_horizon", "check_n_seats", "check_seat_order", "seat_state_dim"]

@@ -15,8 +15,9 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from ..common.layout import DEFAULT_SEATS, SeatLayout
+from ..common.layout import SeatLayout
 from ..rewards import learner_side
+from .seats import SeatConfig
 
 OBSERVATION_EXTRAS = (None, "state", "mask")
 
@@ -108,10 +109,11 @@ def check_vec_env(vec_env: str, algo: str, reward, reads_state: bool) -> None:
 
 def build_vec_stack(env_config, reward, reward_config, *, reads_state: bool, observation_extra: str | None,
                     normalize_reward: bool = False, gamma: float = 0.99, n_envs: int = 1,
-                    n_seats: int = DEFAULT_SEATS,
+                    n_seats: int = SeatConfig.n_seats,
                     env_in_learner: bool = False, reward_state: dict | None = None, training: bool = True,
-                    vec_env: str = "seats", decision_interval: int = 1, seat_order: str = "stable",
-                    horizon: str = "team", algo: str = "") -> Any:
+                    vec_env: str = "seats", decision_interval: int = SeatConfig.decision_interval,
+                    seat_order: str = SeatConfig.seat_order, horizon: str = SeatConfig.horizon,
+                    algo: str = "") -> Any:
     """The stack (module docstring). ``reads_state``: the seats also compute the global state;
     ``observation_extra``: what is appended to each seat's observation (``OBSERVATION_EXTRAS``);
     ``normalize_reward`` (training only): rewards over the running std of the return."""

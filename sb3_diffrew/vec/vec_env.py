@@ -38,18 +38,10 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from envs.registry import scenario_of
 
-from ..common.layout import DEFAULT_SEATS, SeatLayout
+from ..common.layout import SeatLayout
 from ..rewards import RewardConfig
 from ..rewards.wrappers import RewardError
-from .seats import (
-    SeatedEnv,
-    SeatStep,
-    check_decision_interval,
-    check_horizon,
-    check_n_seats,
-    check_seat_order,
-    seat_state_dim,
-)
+from .seats import SeatConfig, SeatedEnv, SeatStep, seat_state_dim
 
 
 def _worker(conn, parent_conn, env_args: dict[str, Any]) -> None:
@@ -169,15 +161,13 @@ class SeatVecEnv(VecEnv):
 
     def __init__(self, env_config: Any, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
-                 n_seats: int = DEFAULT_SEATS, with_state: bool = False,
-                 env_in_learner: bool = False, decision_interval: int = 1,
-                 seat_order: str = "stable", horizon: str = "team") -> None:
+                 n_seats: int = SeatConfig.n_seats, with_state: bool = False,
+                 env_in_learner: bool = False, decision_interval: int = SeatConfig.decision_interval,
+                 seat_order: str = SeatConfig.seat_order, horizon: str = SeatConfig.horizon) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs={n_envs!r} must be >= 1")
-        check_n_seats(n_seats, env_config)  # here, before any worker starts
-        check_decision_interval(decision_interval, env_config)
-        check_seat_order(seat_order)
-        check_horizon(horizon)
+        # here, before any worker starts
+        self.seats = SeatConfig(n_seats, decision_interval, seat_order, horizon).for_env(env_config)
         args = {"env_config": env_config, "reward": reward, "reward_config": reward_config,
                 "n_seats": n_seats, "with_state": with_state, "decision_interval": decision_interval,
                 "seat_order": seat_order, "horizon": horizon}
@@ -390,9 +380,9 @@ class SeatVecEnv(VecEnv):
 
 def make_vec_env(env_config: Any, reward: Any = "dr",
                  reward_config: RewardConfig | None = None, n_envs: int = 1,
-                 with_state: bool = False, n_seats: int = DEFAULT_SEATS,
-                 env_in_learner: bool = False, decision_interval: int = 1,
-                 seat_order: str = "stable", horizon: str = "team") -> SeatVecEnv:
+                 with_state: bool = False, n_seats: int = SeatConfig.n_seats,
+                 env_in_learner: bool = False, decision_interval: int = SeatConfig.decision_interval,
+                 seat_order: str = SeatConfig.seat_order, horizon: str = SeatConfig.horizon) -> SeatVecEnv:
     """The training VecEnv: ``n_envs`` copies of the env, each in a worker process."""
     return SeatVecEnv(env_config, reward, reward_config, n_envs, n_seats, with_state, env_in_learner,
                          decision_interval, seat_order, horizon)
