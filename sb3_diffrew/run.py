@@ -56,7 +56,7 @@ def validate_loaded(cfg: RunConfig, run_dir: Path) -> None:
     where = str(Path(run_dir) / CONFIG_FILE)
     try:
         entry(cfg.algo)
-        check_env_id(cfg.env_id)
+        check_env_id(cfg.env_id)  # load_config checked a module:id's origin
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
     try:
@@ -311,10 +311,16 @@ def load_config(run_dir: Path) -> RunConfig:
     values = load_yaml_file(path)  # a regular file, no aliases: ValueError naming it otherwise
     if not isinstance(values, dict):
         raise ValueError(f"{path} holds no run configuration (empty or not a mapping)")
+    from .rewards import check_reward_origin
+
     try:
-        return RunConfig.from_dict(upgrade(values))
+        cfg = RunConfig.from_dict(upgrade(values))
+        # before anything resolves the scenario: a module:id is imported only from outside
+        # run and sweep folders, as a user's reward
+        check_reward_origin(cfg.env_id, Path(run_dir), "env")
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: {err}") from None
+    return cfg
 
 
 def upgrade(values: dict[str, Any]) -> dict[str, Any]:

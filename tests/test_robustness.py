@@ -398,6 +398,28 @@ def test_a_reward_module_planted_in_a_run_folder_is_never_imported(tmp_path, mon
     assert not marker.exists()
 
 
+def test_a_scenario_module_planted_in_a_run_folder_is_never_imported(tmp_path, monkeypatch, capsys):
+    """config.yaml's env_id may be module:id: one whose module resolves inside a run folder is
+    refused when the file is read, before evaluate, --resume or the report resolve it."""
+    from sb3_diffrew.report import build_report
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=1)
+    marker = tmp_path / "ran"
+    (run / "evil_env.py").write_text(f"open({str(marker)!r}, 'w').close()\n")
+    for init in (tmp_path / "runs" / "__init__.py", run / "__init__.py"):
+        init.write_text("")
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["env_id"] = f"runs.{run.name}.evil_env:road-v0"
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    assert evaluate.main([str(run), "--no-progress"]) == 2
+    assert exit_code(train.main, ["--resume", str(run), "--no-progress"]) == 2
+    assert "env 'runs." in capsys.readouterr().err
+    build_report([tmp_path / "runs"], tmp_path / "out", window=1)
+    assert not marker.exists()
+
+
 def test_a_re_evaluation_with_another_protocol_never_replaces_the_table_the_report_reads(tmp_path, capsys):
     """evaluate.py at the run's own setting with other seeds (or trials, episodes) writes its
     tables beside the first protocol's, and the report reads the first and says so."""

@@ -62,11 +62,12 @@ def _is_run_or_sweep_folder(folder: Path) -> bool:
     return (folder / "config.yaml").is_file() or (folder / "sweep.yaml").is_file()
 
 
-def check_reward_origin(reward, untrusted: Path) -> None:
+def check_reward_origin(reward, untrusted: Path, what: str = "reward") -> None:
     """Refuse a reward import path read from a file under ``untrusted`` (a run or sweep folder)
     whose module, or a package on its way, would be found inside ``untrusted`` or inside any
     run or sweep folder: importing it would run code that came with the folder. Looked up on
-    ``sys.path`` without importing anything."""
+    ``sys.path`` without importing anything. ``what`` names the setting (a scenario's
+    ``module:id`` is checked the same way)."""
     if not is_import_path(reward):
         return
     untrusted = Path(untrusted).resolve()
@@ -83,9 +84,9 @@ def check_reward_origin(reward, untrusted: Path) -> None:
                 folder = where if where.is_dir() else where.parent
                 if inside or any(_is_run_or_sweep_folder(f) for f in (folder, *folder.parents)):
                     raise ValueError(
-                        f"reward {reward!r} (read from {untrusted}) would be imported from {where}, inside a "
+                        f"{what} {reward!r} (read from {untrusted}) would be imported from {where}, inside a "
                         "run or sweep folder: code that comes with a folder is never run. Move the module "
-                        "into your own package (outside run and sweep folders) and point the reward there")
+                        f"into your own package (outside run and sweep folders) and point the {what} there")
 
 
 def check_reward(reward) -> None:
