@@ -65,13 +65,13 @@ class NamespacedTensorBoard(TensorBoardOutputFormat):
         super().write(renamed_values, renamed_excluded, int(step) // self.steps_per_episode)
 
 
-def ended_episodes(venv, infos: list[dict]) -> list[dict[str, Any]]:
+def ended_episodes(ends: np.ndarray, infos: list[dict], layout: SeatLayout) -> list[dict[str, Any]]:
     """The episodes that ended with the last step: which copies ended is the VecEnv's
-    ``episode_ends()`` (the signal to act on, the same the budget, evaluation, QMIX and CR
-    read); each one's summary, for the logs, rides in its copy's first row's info."""
-    layout = SeatLayout.of(venv)
-    return [infos[layout.first_row(int(c))]["episode_metrics"]
-            for c in np.flatnonzero(venv.episode_ends())]
+    ``episode_ends()`` (``ends``: the signal to act on, the same the budget, evaluation, QMIX and
+    CR read); each one's summary, for the logs, rides in its copy's first row's info."""
+    if not ends.any():
+        return []
+    return [infos[layout.first_row(int(c))]["episode_metrics"] for c in np.flatnonzero(ends)]
 
 
 class TrainingDiverged(RuntimeError):
@@ -117,10 +117,13 @@ class EpisodeLogger(BaseCallback):
         self._clock = (time.perf_counter(), self.num_timesteps)
         self._start = self._clock[0]
         self._rate = float("nan")
+        # once: each lookup through SB3's wrappers costs a good part of a step's bookkeeping
+        self._layout = SeatLayout.of(self.training_env)
+        self._episode_ends = self.training_env.episode_ends
 
     def _on_step(self) -> bool:
         ended = False
-        for summary in ended_episodes(self.training_env, self.locals["infos"]):
+        for summary in ended_episodes(self._episode_ends(), self.locals["infos"], self._layout):
             self._log(summary, self.episodes + 1)
             self.episodes += 1  # after its row: an interrupt never counts an episode without one
             self.bar.update(1)

@@ -62,9 +62,11 @@ class StateAugmentedVecEnv(AppendedObservation):
     def __init__(self, venv) -> None:
         self.actor_dim = venv.observation_space.shape[0]
         super().__init__(venv, venv.state_dim)
+        # once: SB3's attribute lookup through the wrappers below costs more than the step's copy
+        self._layout = SeatLayout.of(venv)
 
     def extra(self) -> np.ndarray:
-        return SeatLayout.of(self.venv).to_rows(self.venv.global_states())
+        return self._layout.to_rows(self.venv.global_states())
 
 
 class MaskInObservation(AppendedObservation):
