@@ -105,6 +105,7 @@ class EpisodeLogger(BaseCallback):
         self.show_progress = show_progress
         self._csv_fields: list[str] | None = None
         self.bar = None
+        self._layout: SeatLayout | None = None
 
     def _on_training_start(self) -> None:
         # The SB3 logger's own writer: one writer, one event file per session in tb/.
@@ -117,11 +118,11 @@ class EpisodeLogger(BaseCallback):
         self._clock = (time.perf_counter(), self.num_timesteps)
         self._start = self._clock[0]
         self._rate = float("nan")
-        # once: each lookup through SB3's wrappers costs a good part of a step's bookkeeping
-        self._layout = SeatLayout.of(self.training_env)
-        self._episode_ends = self.training_env.episode_ends
 
     def _on_step(self) -> bool:
+        if self._layout is None:  # once: a lookup through SB3's wrappers costs much of a step's bookkeeping
+            self._layout = SeatLayout.of(self.training_env)
+            self._episode_ends = self.training_env.episode_ends
         ended = False
         for summary in ended_episodes(self._episode_ends(), self.locals["infos"], self._layout):
             self._log(summary, self.episodes + 1)
