@@ -20,7 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 # the modules that register the built-in scenarios
-MODULES = ("envs.highway_v0",)
+MODULES = ("envs.highway_v0", "envs.merge_v0")
 DEFAULT_ENV_ID = "highway-v0"
 # what the vector layer and the run folder read of any scenario's config
 CONFIG_FIELDS = ("n_slots", "episode_steps", "step_length", "penetration", "flow_per_lane", "render_mode")

@@ -232,7 +232,9 @@ def default_run_name(cfg: RunConfig) -> str:
     pen = cfg.env.get("penetration", HighwayConfig().penetration)
     profile = "" if cfg.profile == "paper" else f"_{cfg.profile}"
     reward = reward_label(cfg.reward)
-    return f"{cfg.algo}_{reward}{profile}_p{pen:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
+    # another scenario than the highway leads the name (a module path by its last id)
+    env = "" if cfg.env_id == DEFAULT_ENV_ID else cfg.env_id.rpartition(":")[2] + "_"
+    return f"{env}{cfg.algo}_{reward}{profile}_p{pen:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 # Fields added with the profiles whose default changed what older run folders did: a

@@ -86,6 +86,7 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
             cfg.lane_change_min_gap if cfg.mask_unsafe_lane_changes else None,
             cfg.lane_change_entry_guard)
         self._exit_of_lane = [self._exit_for(lane) for lane in range(cfg.n_lanes)]
+        self._lane_end = [math.inf] * cfg.n_lanes  # every lane of the highway reaches an exit
         self._zero_obs = np.zeros(self.obs_dim, dtype=np.float32)
         self._sumo: Any = None
         self._sumo_drives = cfg.cav_control == "sumo"

@@ -89,24 +89,7 @@ def _network_sources(cfg: HighwayConfig) -> dict[str, str]:
 
 def _routes_text(cfg: HighwayConfig) -> str:
     share = {"cav": cfg.penetration, "hdv": 1.0 - cfg.penetration}
-    lines = ["<routes>"]
-    # HDVs: the car-following model below and LC2013 lane changing head for their exit lanes.
-    krauss = f'carFollowModel="Krauss" maxSpeed="{cfg.speed_limit}"'
-    model = IDM_FLOW if cfg.car_following == "idm" else krauss
-    for vtype in VEHICLE_TYPES:
-        color = "0,120,255" if vtype == "cav" else "200,200,200"
-        attrs = model
-        if vtype == "cav" and cfg.cav_control == "sumo" and cfg.sumo_task == "same":
-            # SUMO's driver within the action space's acceleration bounds (Eq. 5), emergencies too
-            a = f"{cfg.acc_step:g}"
-            attrs = " ".join(part for part in model.split() if not part.startswith(("accel=", "decel=")))
-            attrs += f' accel="{a}" decel="{a}" emergencyDecel="{a}" apparentDecel="{a}"'
-        if vtype == "hdv":  # human drivers' imperfection and aggressiveness, where set
-            attrs += "".join(f' {key}="{value:g}"' for key, value in
-                             (("sigma", cfg.hdv_sigma), ("tau", cfg.hdv_tau),
-                              ("lcAssertive", cfg.hdv_lc_assertive)) if value is not None)
-        lines.append(f'  <vType id="{vtype}" length="{cfg.cav_length}" {attrs} color="{color}" '
-                     'laneChangeModel="LC2013"/>')
+    lines = ["<routes>", *vtype_lines(cfg)]
     for objective in OBJECTIVES:
         lines.append(f'  <route id="r_{objective}" edges="{ROAD} {EXIT_EDGES[objective]}"/>')
     depart_speed = "max" if cfg.depart_speed is None else f"{cfg.depart_speed:g}"
@@ -124,13 +107,40 @@ def _routes_text(cfg: HighwayConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
+def vtype_lines(cfg: HighwayConfig) -> list[str]:
+    """The ``cav`` and ``hdv`` vehicle types of ``cfg``."""
+    lines = []
+    # HDVs: the car-following model below and LC2013 lane changing head for their exit lanes.
+    krauss = f'carFollowModel="Krauss" maxSpeed="{cfg.speed_limit}"'
+    model = IDM_FLOW if cfg.car_following == "idm" else krauss
+    for vtype in VEHICLE_TYPES:
+        color = "0,120,255" if vtype == "cav" else "200,200,200"
+        attrs = model
+        if vtype == "cav" and cfg.cav_control == "sumo" and cfg.sumo_task == "same":
+            # SUMO's driver within the action space's acceleration bounds (Eq. 5), emergencies too
+            a = f"{cfg.acc_step:g}"
+            attrs = " ".join(part for part in model.split() if not part.startswith(("accel=", "decel=")))
+            attrs += f' accel="{a}" decel="{a}" emergencyDecel="{a}" apparentDecel="{a}"'
+        if vtype == "hdv":  # human drivers' imperfection and aggressiveness, where set
+            attrs += "".join(f' {key}="{value:g}"' for key, value in
+                             (("sigma", cfg.hdv_sigma), ("tau", cfg.hdv_tau),
+                              ("lcAssertive", cfg.hdv_lc_assertive)) if value is not None)
+        lines.append(f'  <vType id="{vtype}" length="{cfg.cav_length}" {attrs} color="{color}" '
+                     'laneChangeModel="LC2013"/>')
+    return lines
+
+
 def _digest(*parts: str) -> str:
     return hashlib.sha1("\n".join(parts).encode()).hexdigest()[:16]
 
 
 def build_network(cfg: HighwayConfig) -> Path:
     """Return the path of the network file for ``cfg``, running netconvert if not cached."""
-    sources = _network_sources(cfg)
+    return network_from_sources(_network_sources(cfg))
+
+
+def network_from_sources(sources: dict[str, str]) -> Path:
+    """The network of plain-XML ``sources`` (``nod``, ``edg``, ``con``), cached by content."""
     key = _digest(*sources.values(), sumo.__version__ if hasattr(sumo, "__version__") else "")
     net = cache_dir() / f"net_{key}.net.xml"
     if net.exists():
@@ -155,7 +165,11 @@ def build_network(cfg: HighwayConfig) -> Path:
 
 def build_routes(cfg: HighwayConfig) -> Path:
     """Return the path of the route file (vehicle types, routes, Poisson flows) for ``cfg``."""
-    text = _routes_text(cfg)
+    return routes_from_text(_routes_text(cfg))
+
+
+def routes_from_text(text: str) -> Path:
+    """The route file of ``text``, cached by content."""
     path = cache_dir() / f"routes_{_digest(text)}.rou.xml"
     if not path.exists():
         _write_atomic(path, text)

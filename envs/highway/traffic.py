@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import bisect
 import warnings
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,6 +43,7 @@ class SumoTraffic:
     _follows_lane_routes: bool
     _in_target: np.ndarray  # (goal, lane) -> is a target lane of that goal
     _exit_of_lane: list[str]
+    _lane_end: list[float]  # lane -> where it ends without going on (inf: it reaches an exit)
 
     if TYPE_CHECKING:
         def close(self) -> None: ...
@@ -57,7 +59,7 @@ class SumoTraffic:
         cfg = self.config
         self._seed = seed
         self._noise_rng = np.random.default_rng([seed, 7])  # sensor noise: its own stream per simulation
-        self._sumo = sumo_backend.start(cfg, self, build_network(cfg), build_routes(cfg), seed)
+        self._sumo = sumo_backend.start(cfg, self, *self._sumo_files(), seed)
         k = cfg.n_slots
         self._slot_vid: list[str | None] = [None] * k
         self._vid_slot: dict[str, int] = {}
@@ -99,6 +101,10 @@ class SumoTraffic:
         self.stats["lost_in_restart"] += len(self._vinfo)
         self._start(self._seed + self.stats["sumo_restarts"], used=self._used, keep_stats=True)
 
+    def _sumo_files(self) -> tuple[Path, Path]:
+        """The network and route files of the scenario (a variant of the road overrides it)."""
+        return build_network(self.config), build_routes(self.config)
+
     # --- per-step bookkeeping ----------------------------------------------------------
 
     def _register_departures(self, claim: bool) -> None:
@@ -107,7 +113,7 @@ class SumoTraffic:
         half = cfg.full_penetration_half_agents and cfg.penetration == 1.0
         for vid in self._sumo.simulation.getDepartedIDList():
             veh.subscribe(vid, SUBSCRIBED)
-            vtype, objective = vid.split(".")[0].split("_")
+            vtype, objective = vid.split(".")[0].split("_")[:2]
             is_cav = vtype == "cav"
             self.stats["inserted"] += 1
             if is_cav and half and self.stats["cav_inserted"] % 2 == 1:
@@ -193,7 +199,10 @@ class SumoTraffic:
                     self._route_lane[k] = lane
                 self._x[k], self._lane[k], self._v[k] = x, lane, res[VAR_SPEED]
                 self._standing[k] = self._standing[k] + cfg.step_length if res[VAR_SPEED] < 0.1 else 0.0
-                if self._standing[k] > cfg.stall_time:
+                if x >= self._lane_end[lane]:  # at the end of a lane that does not go on
+                    self._remove(vid)
+                    exits[k] = "wrong_lane"
+                elif self._standing[k] > cfg.stall_time:
                     self._remove(vid)
                     self.stats["stalled"] += 1
                     exits[k] = "stalled"
