@@ -9,9 +9,9 @@ Usage::
 
 Scenario
     One edge of ``n_lanes`` = 5 lanes, 250 m, 25 m/s: lane 0 is the acceleration lane, which
-    the ramp's vehicles enter (``ramp_flow`` = 600 veh/h) and which ends at the merge point,
-    the road's end; lanes 1-4 are the mainline (``flow_per_lane`` = 500 veh/h/lane), which
-    goes on. Every vehicle's target is the mainline (lanes 1-4): a ramp vehicle (objective
+    the ramp's vehicles enter (``ramp_flow`` = 400 veh/h) and which ends at the merge point,
+    the road's end; lanes 1-4 are the mainline (``flow_per_lane`` = 250 veh/h/lane, as on the
+    highway), which goes on. Every vehicle's target is the mainline (lanes 1-4): a ramp vehicle (objective
     ``right``, it came in on the right) must change left before the merge point, a mainline
     vehicle (``straight``) must not be caught in the acceleration lane. Human drivers merge by
     themselves (LC2013; one waits at the merge point when no gap opens). Everything else

@@ -66,16 +66,16 @@ def test_keeping_lane_misses_every_merge_and_sumos_driver_makes_them():
     (no collision with the CAVs behind it: it is taken off); SUMO's driver merges them."""
     keep = merge_v0.parallel_env(penetration=1.0, **FAST)
     keep.reset(seed=5)
-    kept = _outcomes(keep, 900)
+    kept = _outcomes(keep, 1200)
     keep.close()
-    assert kept.get(("wrong_lane", "ramp"), 0) >= 5
+    assert kept.get(("wrong_lane", "ramp"), 0) >= 4
     assert kept.get(("wrong_lane", "mainline"), 0) == 0 and kept.get(("success", "mainline"), 0) >= 10
     assert sum(n for (outcome, _), n in kept.items() if outcome == "collision") <= 1
     sumo = merge_v0.parallel_env(penetration=1.0, cav_control="sumo", **FAST)
     sumo.reset(seed=5)
-    driven = _outcomes(sumo, 900)
+    driven = _outcomes(sumo, 1200)
     sumo.close()
-    assert driven.get(("success", "ramp"), 0) >= 5 and not driven.get(("wrong_lane", "ramp"))
+    assert driven.get(("success", "ramp"), 0) >= 4 and not driven.get(("wrong_lane", "ramp"))
 
 
 def test_a_ramp_cav_that_changes_left_merges_and_its_record_names_the_ramp():

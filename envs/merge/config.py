@@ -15,17 +15,15 @@ class MergeConfig(HighwayConfig):
     """Every highway parameter, read for the merging zone (beyond the paper, which names merging
     zones as future work). Lane 0 is the acceleration lane: it starts at the road's entry, where
     the ramp's vehicles enter, and ends at the merge point, the road's end; lanes 1 ..
-    ``n_lanes - 1`` are the mainline. ``flow_per_lane`` feeds each mainline lane, ``ramp_flow``
-    the acceleration lane. A ramp vehicle's objective is ``right`` (it came in on the right),
-    a mainline vehicle's ``straight``; both must reach the mainline."""
+    ``n_lanes - 1`` are the mainline. ``flow_per_lane`` (the highway's 250) feeds each mainline
+    lane, ``ramp_flow`` the acceleration lane. A ramp vehicle's objective is ``right`` (it came
+    in on the right), a mainline vehicle's ``straight``; both must reach the mainline."""
 
     n_lanes: int = 5
     """The acceleration lane and 4 mainline lanes."""
-    flow_per_lane: float = 500.0
-    """Vehicles per hour per mainline lane (twice the highway's 250, so merging needs gaps)."""
     objective_probs: tuple[float, float, float] = (0.0, 1.0, 0.0)
     """Every mainline vehicle's objective is ``straight``; ramp vehicles are ``right``."""
-    ramp_flow: float = 600.0
+    ramp_flow: float = 400.0
     """Vehicles per hour entering the acceleration lane from the ramp (Poisson, the same
     penetration as the mainline)."""
 
