@@ -19,7 +19,7 @@ from .algos import default_hyperparams, load_model_file, make_algo_env
 from .common.layout import SeatLayout
 from .common.safe_files import write_inside
 from .common.threads import torch_threads
-from .metrics import METRIC_LABELS, METRIC_NAMES, MetricsAccumulator
+from .metrics import METRIC_LABELS, METRIC_NAMES, OBJECTIVE_METRICS, MetricsAccumulator
 from .persistence import UnsafeOrUnreadableModel
 from .run import (
     EVAL_DIR,
@@ -171,7 +171,7 @@ def table_row(label: dict[str, Any], env_cfg: Any, trials: int, episodes: int,
     row: dict[str, Any] = {**label, "penetration": env_cfg.penetration,
                            "flow_per_lane": env_cfg.flow_per_lane, "trials": trials,
                            "episodes": episodes, "mode": mode}
-    for name in METRIC_NAMES:
+    for name in (*METRIC_NAMES, *OBJECTIVE_METRICS):
         values = np.array([r.metrics[name] for r in results], dtype=float)
         row[f"{name}_mean"] = float(np.nanmean(values)) if np.isfinite(values).any() else math.nan
         row[f"{name}_std"] = float(np.nanstd(values)) if np.isfinite(values).any() else math.nan

@@ -16,6 +16,9 @@ One accumulator serves both the training logs (one summary per episode) and ``ev
 - **Succ. Rate** (Eq. 29, %): CAVs that left the road in a target lane divided by all CAVs that
   ended in the period (success, wrong lane, collision or stalled).
 - **Collisions per CAV**: CAVs that ended in a collision divided by the same denominator.
+- **Success by objective** (``success_rate_left`` / ``_straight`` / ``_right``, %): the success
+  rate of the CAVs of one objective (the merging zone's ``right`` are its ramp's CAVs); NaN
+  where none of them ended.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ from typing import Any
 import numpy as np
 
 METRIC_NAMES = ("avg_speed", "min_gap", "lc_per_step", "lc_freq", "success_rate", "collisions_per_cav")
+OBJECTIVE_NAMES = ("left", "straight", "right")  # the step record's goal indices
+OBJECTIVE_METRICS = tuple(f"success_rate_{name}" for name in OBJECTIVE_NAMES)
 METRIC_LABELS = {
     "avg_speed": "Avg. Speed (m/s)",
     "min_gap": "Min. Gap (m)",
@@ -51,6 +56,8 @@ class MetricsAccumulator:
     exits: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
         ("success", "wrong_lane", "collision", "stalled"), 0))
     episode_min_gaps: list[float] = field(default_factory=list)
+    ended_by_goal: list[int] = field(default_factory=lambda: [0] * len(OBJECTIVE_NAMES))
+    success_by_goal: list[int] = field(default_factory=lambda: [0] * len(OBJECTIVE_NAMES))
     collided_vehicles: int = 0
     episodes: int = 0
     _episode_min_gap: float = math.inf
@@ -68,9 +75,11 @@ class MetricsAccumulator:
             leaders = gaps[np.isfinite(gaps) & (gaps < self.d_max)]
             if len(leaders):
                 self._episode_min_gap = min(self._episode_min_gap, float(leaders.min()))
-            for outcome in record["exit"]:
+            for outcome, goal in zip(record["exit"], record["goal"], strict=True):
                 if outcome:
                     self.exits[outcome] += 1
+                    self.ended_by_goal[goal] += 1
+                    self.success_by_goal[goal] += outcome == "success"
         self.collided_vehicles += int(record["n_collided"])
 
     def end_episode(self) -> None:
@@ -84,6 +93,7 @@ class MetricsAccumulator:
         return {"speed_sum": self.speed_sum, "speed_steps": self.speed_steps,
                 "lane_changes": self.lane_changes, "cav_steps": self.cav_steps,
                 "exits": dict(self.exits), "episode_min_gaps": list(self.episode_min_gaps),
+                "ended_by_goal": list(self.ended_by_goal), "success_by_goal": list(self.success_by_goal),
                 "collided_vehicles": self.collided_vehicles, "episodes": self.episodes}
 
     def merge_raw(self, raw: dict[str, Any]) -> None:
@@ -94,6 +104,9 @@ class MetricsAccumulator:
         for outcome, n in raw["exits"].items():
             self.exits[outcome] += n
         self.episode_min_gaps.extend(raw["episode_min_gaps"])
+        for g in range(len(OBJECTIVE_NAMES)):  # counts written before they existed read as 0
+            self.ended_by_goal[g] += raw.get("ended_by_goal", [0] * len(OBJECTIVE_NAMES))[g]
+            self.success_by_goal[g] += raw.get("success_by_goal", [0] * len(OBJECTIVE_NAMES))[g]
         self.collided_vehicles += raw["collided_vehicles"]
         self.episodes += raw.get("episodes", 0)
 
@@ -108,6 +121,8 @@ class MetricsAccumulator:
             "lc_freq": self.lane_changes / cav_minutes if cav_minutes else nan,
             "success_rate": 100.0 * self.exits["success"] / ended if ended else nan,
             "collisions_per_cav": self.exits["collision"] / ended if ended else nan,
+            **{name: 100.0 * won / n if n else nan for name, won, n in
+               zip(OBJECTIVE_METRICS, self.success_by_goal, self.ended_by_goal, strict=True)},
             "cavs_ended": float(ended),
             "collisions": float(self.collided_vehicles),
             "episodes": float(self.episodes),

@@ -42,6 +42,9 @@ DEFAULT_AXES: dict[str, list[float]] = {
 }
 REFERENCES = ("keep", "sumo")
 METRICS = ("success_rate", "collisions_per_cav", "lc_freq", "avg_speed")
+# with --objectives: success per objective (the merging zone's ramp CAVs are ``right``)
+OBJECTIVE_COLUMNS = {"success_rate_left": "left", "success_rate_straight": "straight",
+                     "success_rate_right": "right"}
 
 
 def env_overrides(axis: str, value: float) -> dict[str, float]:
@@ -143,9 +146,14 @@ def summarise(rows: list[dict[str, Any]]):
     out = []
     for (axis, value, driver), group in frame.groupby(["axis", "value", "driver"], sort=False):
         line = {"axis": axis, "value": float(value), "driver": driver, "seeds": int(group["seed"].nunique())}
-        for metric in METRICS:
-            mean, lo, hi = mean_interval(group[f"{metric}_mean"].to_numpy(dtype=float))
-            top = 100.0 if metric == "success_rate" else np.inf  # a share cannot leave its range
+        for metric in (*METRICS, *OBJECTIVE_COLUMNS):
+            if f"{metric}_mean" not in group:  # a row kept before per-objective success existed
+                line.update({metric: np.nan, f"{metric}_lo": np.nan, f"{metric}_hi": np.nan})
+                continue
+            values = group[f"{metric}_mean"].to_numpy(dtype=float)
+            mean, lo, hi = mean_interval(values[np.isfinite(values)]) if np.isfinite(values).any() \
+                else (np.nan, np.nan, np.nan)
+            top = 100.0 if metric.startswith("success_rate") else np.inf  # a share cannot leave its range
             line.update({metric: mean, f"{metric}_lo": float(np.clip(lo, 0.0, top)),
                          f"{metric}_hi": float(np.clip(hi, 0.0, top))})
         out.append(line)
@@ -158,18 +166,25 @@ def _cell(mean: float, lo: float, hi: float, digits: int) -> str:
     return f"{mean:.{digits}f}" if lo != lo else f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def markdown(summary, command: str, trials: int, episodes: int, seed: int) -> str:
+def markdown(summary, command: str, trials: int, episodes: int, seed: int,
+             objectives: tuple[str, ...] = ()) -> str:
+    """A table per axis; ``objectives``: also the success of those objectives' CAVs alone."""
     lines = [f"`{command}`", "",
              f"Greedy `best` models, {trials} trials x {episodes} episodes per condition (trial seeds "
              f"{seed}-{seed + trials - 1}), beside `keep` and SUMO's driver on the same episodes; mean "
              "over seeds [95 % t interval; none with one seed]. Each axis varied alone from each run's "
              "scenario.", ""]
     for axis, group in summary.groupby("axis", sort=False):
-        lines += [f"### {axis}", "", "| value | driver | seeds | success (%) | collisions / CAV "
-                  "| LC / CAV-min | Avg. Speed (m/s) |", "|---|---|---|---|---|---|---|"]
+        extra = "".join(f" {name} success (%) |" for name in objectives)
+        lines += [f"### {axis}", "", f"| value | driver | seeds | success (%) |{extra} collisions / CAV "
+                  "| LC / CAV-min | Avg. Speed (m/s) |", "|---|---|---|---|" + "---|" * len(objectives)
+                  + "---|---|---|"]
         for r in group.itertuples():
+            by_objective = "".join(
+                f" {_cell(*(getattr(r, f'success_rate_{n}{part}') for part in ('', '_lo', '_hi')), 1)} |"
+                for n in objectives)
             lines.append(f"| {r.value:g} | {r.driver} | {r.seeds} | "
-                         f"{_cell(r.success_rate, r.success_rate_lo, r.success_rate_hi, 1)} | "
+                         f"{_cell(r.success_rate, r.success_rate_lo, r.success_rate_hi, 1)} |{by_objective} "
                          f"{_cell(r.collisions_per_cav, r.collisions_per_cav_lo, r.collisions_per_cav_hi, 3)}"
                          " | "
                          f"{_cell(r.lc_freq, r.lc_freq_lo, r.lc_freq_hi, 1)} | "
@@ -255,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1000, help="seed of the first trial")
     p.add_argument("--jobs", type=int, default=1, help="conditions evaluated at a time (speed only)")
     p.add_argument("--out", type=Path, default=Path("stress"))
+    p.add_argument("--objectives", nargs="+", default=[], choices=list(OBJECTIVE_COLUMNS.values()),
+                   help="also tabulate the success of these objectives' CAVs alone (merge-v0: right, "
+                        "its ramp's CAVs; straight, the mainline's)")
     p.add_argument("--summary-only", action="store_true",
                    help="evaluate nothing: the tables and heat maps of the rows kept so far")
     args = p.parse_args(argv)
@@ -304,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(rows)
     given = sys.argv[1:] if argv is None else argv
     command = "python -m sb3_diffrew.stress " + " ".join(a for a in given if a != "--summary-only")
-    (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed))
+    (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed,
+                                                 tuple(args.objectives)))
     figures = heat_maps(summary, args.out)
     print(f"stress matrix: {args.out / 'stress.md'}, {args.out / 'stress.csv'}, "
           + ", ".join(str(f) for f in figures))

@@ -8,9 +8,10 @@ import pytest
 from sb3_diffrew.metrics import MetricsAccumulator
 
 
-def record(road_v, slots=(), lane_change=(), gap=(), exits=(), n_collided=0):
+def record(road_v, slots=(), lane_change=(), gap=(), exits=(), n_collided=0, goal=()):
     n = len(slots)
     return {"road_v": np.array(road_v, float), "slots": np.array(slots, int),
+            "goal": np.array(goal or [1] * n, int),
             "lane_change_cmd": np.array(lane_change or [0] * n, int),
             "gap": np.array(gap or [1000.0] * n, float),
             "exit": np.array(exits or [""] * n, dtype=object), "n_collided": n_collided}
@@ -49,4 +50,19 @@ def test_merging_raw_counts_equals_one_accumulator():
     merged = MetricsAccumulator()
     merged.merge_raw(a.raw())
     merged.merge_raw(b.raw())
-    assert merged.summary() == whole.summary()
+    np.testing.assert_equal(merged.summary(), whole.summary())  # NaN (no CAV of a goal) equals NaN
+
+
+def test_success_by_objective_counts_each_objectives_cavs_alone():
+    """The merging zone's ramp CAVs (objective right) beside its mainline CAVs (straight)."""
+    acc = MetricsAccumulator()
+    acc.add_step(record([10.0] * 3, slots=[0, 1, 2], exits=["success", "wrong_lane", "success"],
+                        goal=[2, 2, 1]))
+    acc.add_step(record([10.0], slots=[3], exits=["collision"], goal=[1]))
+    merged = MetricsAccumulator()
+    merged.merge_raw(acc.raw())
+    for s in (acc.summary(), merged.summary()):
+        assert s["success_rate_right"] == pytest.approx(50.0)
+        assert s["success_rate_straight"] == pytest.approx(50.0)
+        assert np.isnan(s["success_rate_left"])  # none of them ended
+        assert s["success_rate"] == pytest.approx(50.0)

@@ -69,3 +69,24 @@ def test_a_failure_found_in_an_evaluation_replays_at_the_same_decision(tmp_path)
                      tmp_path / "again.mp4", before=2, after=0)
     assert seen  # the same failure at the same decision
     assert "--trial-seed" in first["command"] and "sb3_diffrew.replay" in first["command"]
+
+
+def test_success_per_objective_is_tabulated_with_its_interval_when_asked():
+    """merge-v0's ramp CAVs (objective right) beside the whole; a row kept before the
+    per-objective counts existed reads as n/a, not as an error."""
+    from sb3_diffrew.stress import markdown, summarise
+
+    rows = [{"axis": "flow_per_lane", "value": 250.0, "driver": "ippo+dr", "seed": s,
+             "success_rate_mean": 90.0 + s, "success_rate_right_mean": 70.0 + 2 * s,
+             "collisions_per_cav_mean": 0.0, "lc_freq_mean": 5.0, "avg_speed_mean": 15.0}
+            for s in range(3)]
+    rows.append({"axis": "flow_per_lane", "value": 250.0, "driver": "keep", "seed": 0,
+                 "success_rate_mean": 70.0, "collisions_per_cav_mean": 0.0, "lc_freq_mean": 0.0,
+                 "avg_speed_mean": 10.0})
+    summary = summarise(rows)
+    ours = summary[summary["driver"] == "ippo+dr"].iloc[0]
+    assert ours["success_rate_right"] == 72.0 and ours["success_rate_right_lo"] < 72.0
+    text = markdown(summary, "cmd", 3, 50, 1000, objectives=("right",))
+    assert "| right success (%) |" in text
+    assert "| 250 | ippo+dr | 3 | 91.0 [" in text and "| 250 | keep | 1 | 70.0 | n/a |" in text
+    assert "right success" not in markdown(summary, "cmd", 3, 50, 1000)
