@@ -181,8 +181,8 @@ def markdown(summary, command: str, trials: int, episodes: int, seed: int,
                   + "---|---|---|"]
         for r in group.itertuples():
             by_objective = "".join(
-                f" {_cell(*(getattr(r, f'success_rate_{n}{part}') for part in ('', '_lo', '_hi')), 1)} |"
-                for n in objectives)
+                f" {_cell(getattr(r, f'success_rate_{n}'), getattr(r, f'success_rate_{n}_lo'),
+                          getattr(r, f'success_rate_{n}_hi'), 1)} |" for n in objectives)
             lines.append(f"| {r.value:g} | {r.driver} | {r.seeds} | "
                          f"{_cell(r.success_rate, r.success_rate_lo, r.success_rate_hi, 1)} |{by_objective} "
                          f"{_cell(r.collisions_per_cav, r.collisions_per_cav_lo, r.collisions_per_cav_hi, 3)}"
