@@ -180,9 +180,9 @@ def markdown(summary, command: str, trials: int, episodes: int, seed: int,
                   "| LC / CAV-min | Avg. Speed (m/s) |", "|---|---|---|---|" + "---|" * len(objectives)
                   + "---|---|---|"]
         for r in group.itertuples():
-            by_objective = "".join(
-                f" {_cell(getattr(r, f'success_rate_{n}'), getattr(r, f'success_rate_{n}_lo'),
-                          getattr(r, f'success_rate_{n}_hi'), 1)} |" for n in objectives)
+            cells = [_cell(getattr(r, f"success_rate_{n}"), getattr(r, f"success_rate_{n}_lo"),
+                           getattr(r, f"success_rate_{n}_hi"), 1) for n in objectives]
+            by_objective = "".join(f" {cell} |" for cell in cells)
             lines.append(f"| {r.value:g} | {r.driver} | {r.seeds} | "
                          f"{_cell(r.success_rate, r.success_rate_lo, r.success_rate_hi, 1)} |{by_objective} "
                          f"{_cell(r.collisions_per_cav, r.collisions_per_cav_lo, r.collisions_per_cav_hi, 3)}"
