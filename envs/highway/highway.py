@@ -263,7 +263,11 @@ class HighwayEnv(SumoTraffic, ParallelEnv):
             cfg.road_length, cfg.n_lanes, cfg.target_lanes, r["x"], r["lane"], r["cav"], r["goal"],
             cfg.cav_length, time_s=self.episode_step * cfg.step_length, step=self.episode_step,
             episode_steps=cfg.episode_steps, outcomes=dict(self._frame_outcomes),
-            events=events))
+            events=events, **self._render_labels()))
+
+    def _render_labels(self) -> dict[str, Any]:
+        """What a frame calls the exits and the CAVs (a variant of the road overrides it)."""
+        return {}
 
     def _note_for_frames(self, record: dict[str, Any]) -> None:
         """This episode's outcomes and the last second's collisions and wrong-lane exits, for

@@ -28,6 +28,7 @@ GOAL_COLOURS = ((215, 48, 39), (26, 152, 80), (49, 104, 207))  # by objective
 HDV_COLOUR = (170, 170, 170)
 ROAD, LANE_MARK, BACKGROUND, TEXT = (70, 70, 70), (220, 220, 220), (245, 245, 245), (20, 20, 20)
 COLLISION, WRONG_LANE = (230, 0, 0), (245, 140, 0)
+BARRIER = (235, 235, 235)  # a lane's end without continuation
 
 
 @dataclass
@@ -48,6 +49,10 @@ class Scene:
     episode_steps: int = 180
     outcomes: dict[str, int] = field(default_factory=dict)  # this episode's exits so far
     events: list[tuple[str, float, int, int]] = field(default_factory=list)  # (kind, x, lane, age)
+    # lane -> (exit label, objective index for its colour); None: each objective's target lanes.
+    # A lane without a label ends at the road's end (drawn as a barrier).
+    lane_labels: dict[int, tuple[str, int]] | None = None
+    cav_labels: tuple[str | None, ...] = ("CAV heading left", "CAV heading straight", "CAV heading right")
 
 
 def _size(scene: Scene) -> tuple[int, int]:
@@ -73,11 +78,16 @@ def draw_scene(scene: Scene) -> np.ndarray:
         y = HEADER + k * LANE_PX
         for x0 in range(LEFT, road_end, 24):
             pen.line([x0, y, min(x0 + 12, road_end), y], fill=LANE_MARK)
-    for g, name in enumerate(OBJECTIVES):  # each lane's exit, in its objective's colour
-        for ln in scene.target_lanes[name]:
-            top = _lane_top(scene, ln)
-            pen.rectangle([road_end, top + 1, road_end + 8, top + LANE_PX - 2], fill=GOAL_COLOURS[g])
-            pen.text((road_end + 12, top + 5), name, fill=GOAL_COLOURS[g], font=font)
+    labels = scene.lane_labels if scene.lane_labels is not None else {
+        ln: (name, g) for g, name in enumerate(OBJECTIVES) for ln in scene.target_lanes[name]}
+    for ln in range(scene.n_lanes):  # each lane's exit, in its objective's colour
+        top = _lane_top(scene, ln)
+        if ln not in labels:
+            pen.rectangle([road_end - 3, top + 1, road_end + 3, top + LANE_PX - 2], fill=BARRIER)
+            continue
+        name, g = labels[ln]
+        pen.rectangle([road_end, top + 1, road_end + 8, top + LANE_PX - 2], fill=GOAL_COLOURS[g])
+        pen.text((road_end + 12, top + 5), name, fill=GOAL_COLOURS[g], font=font)
     car_px = max(3, int(scene.length * PX_PER_M))
     for xi, li, cav, gi in zip(scene.x, scene.lane, scene.is_cav, scene.goal, strict=False):
         x1 = LEFT + int(xi * PX_PER_M)
@@ -102,15 +112,17 @@ def draw_scene(scene: Scene) -> np.ndarray:
                                for name in ("success", "wrong_lane", "collision", "stalled"))
     pen.text((LEFT, 7), f"t = {scene.time_s:5.1f} s   step {scene.step}/{scene.episode_steps}   "
                         f"this episode: {outcome_text}", fill=TEXT, font=font)
-    _legend(pen, font, bottom + 8)
+    _legend(pen, font, bottom + 8, scene.cav_labels)
     return np.asarray(img)
 
 
-def _legend(pen: ImageDraw.ImageDraw, font, y: int) -> None:
+def _legend(pen: ImageDraw.ImageDraw, font, y: int, cav_labels: tuple[str | None, ...]) -> None:
     x = LEFT
-    for g, name in enumerate(OBJECTIVES):
+    for g, label in enumerate(cav_labels):
+        if label is None:  # an objective no CAV of this scenario has
+            continue
         pen.rectangle([x, y, x + 18, y + 9], fill=GOAL_COLOURS[g], outline=(0, 0, 0))
-        pen.text((x + 24, y - 1), f"CAV heading {name}", fill=TEXT, font=font)
+        pen.text((x + 24, y - 1), label, fill=TEXT, font=font)
         x += 140
     pen.rectangle([x, y, x + 18, y + 9], fill=HDV_COLOUR)
     pen.text((x + 24, y - 1), "human driver", fill=TEXT, font=font)

@@ -33,3 +33,7 @@ class MergeEnv(HighwayEnv):
 
     def _exit_for(self, lane: int) -> str:
         return scenario.MAINLINE_EDGE
+
+    def _render_labels(self) -> dict[str, Any]:
+        mainline = {lane: ("mainline", 1) for lane in range(1, self.config.n_lanes)}
+        return {"lane_labels": mainline, "cav_labels": (None, "CAV on the mainline", "CAV from the ramp")}
