@@ -125,3 +125,18 @@ def test_train_and_evaluate_run_on_the_merge_and_name_it(tmp_path):
     assert yaml.safe_load((run / "config.yaml").read_text())["env_id"] == "merge-v0"
     assert evaluate.main([str(run), "--trials", "1", "--episodes", "1", "--no-progress"]) == 0
     assert list((run / "eval").rglob("*.csv"))
+
+
+def test_a_merge_frame_ends_the_acceleration_lane_with_a_barrier():
+    from envs.highway import render as rd
+
+    env = merge_v0.parallel_env(penetration=0.5, render_mode="rgb_array", **FAST)
+    env.reset(seed=2)
+    env.step({a: 4 for a in env.agents})
+    frame = env.render()
+    env.close()
+    scene = rd.Scene(250.0, 5, {}, [], [], [], [])
+    road_end = rd.LEFT + int(250.0 * rd.PX_PER_M)
+    lane0, lane1 = rd._lane_top(scene, 0) + rd.LANE_PX // 2, rd._lane_top(scene, 1) + rd.LANE_PX // 2
+    assert tuple(frame[lane0, road_end]) == rd.BARRIER  # the lane does not go on
+    assert tuple(frame[lane1, road_end + 4]) == rd.GOAL_COLOURS[1]  # the mainline's exit
