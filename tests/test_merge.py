@@ -140,3 +140,14 @@ def test_a_merge_frame_ends_the_acceleration_lane_with_a_barrier():
     lane0, lane1 = rd._lane_top(scene, 0) + rd.LANE_PX // 2, rd._lane_top(scene, 1) + rd.LANE_PX // 2
     assert tuple(frame[lane0, road_end]) == rd.BARRIER  # the lane does not go on
     assert tuple(frame[lane1, road_end + 4]) == rd.GOAL_COLOURS[1]  # the mainline's exit
+
+
+def test_reference_drivers_alone_drive_the_scenario_evaluate_names(capsys):
+    from sb3_diffrew.cli import evaluate
+
+    assert evaluate.main(["--policy", "keep", "--env", "merge-v0", "--trials", "1", "--episodes", "1",
+                          "--no-progress"]) == 0
+    assert "keep" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as stop:  # a run drives its own scenario
+        evaluate.main(["latest", "--env", "merge-v0"])
+    assert stop.value.code == 2 and "a run is evaluated in its own scenario" in capsys.readouterr().err

@@ -6,6 +6,7 @@
     python evaluate.py runs/a --video drive.mp4          # 30 s of trial 1, with a legend
     python evaluate.py runs/a --plot curves.png                   # also Figure 3-style curves
     python evaluate.py --policy keep --policy sumo --penetration 0.25  # reference policies only
+    python evaluate.py --policy keep --policy sumo --env merge-v0      # ... on another scenario
     python evaluate.py runs/a --profile authors                   # in the authors' scenario
 
 Each trial restarts SUMO with its own seed (seed + trial) and runs --episodes episodes of
@@ -26,7 +27,7 @@ from rich.table import Table
 from envs.highway.config import MAX_SEED, HighwayConfig
 from envs.highway.profiles import PROFILE_NAMES
 from envs.highway.sumo_backend import check_display
-from envs.registry import scenario, scenario_of
+from envs.registry import DEFAULT_ENV_ID, check_env_id, scenario, scenario_of
 from sb3_diffrew.evaluation import (
     REFERENCE_POLICIES,
     CheckpointError,
@@ -101,6 +102,9 @@ def parse_args(argv: list[str] | None):
     p.add_argument("--profile", choices=PROFILE_NAMES, default=None,
                    help="evaluate in this profile's scenario (paper, authors) at the run's penetration, "
                         "e.g. a run trained under one profile in the other's (default: the run's own)")
+    p.add_argument("--env", dest="env_id", default=None, metavar="ENV_ID",
+                   help="with --policy alone: the scenario the reference policies drive (default "
+                        "highway-v0; e.g. merge-v0); a run is evaluated in its own")
     p.add_argument("--penetration", type=float, default=None, help="evaluate at another CAV share")
     p.add_argument("--flow-per-lane", type=float, default=None, help="evaluate at another density")
     p.add_argument("--gif", type=Path, default=None, help="record a 30 s top-down GIF of trial 1")
@@ -127,6 +131,9 @@ def parse_args(argv: list[str] | None):
         if given:
             p.error(f"{', '.join(given)} apply to trained runs; with --policy alone they would be "
                     "ignored: give a run folder too")
+    elif args.env_id is not None:
+        p.error("--env names the scenario of --policy alone: a run is evaluated in its own scenario "
+                "(its config.yaml's env_id)")
     if not 1 <= args.num_threads <= MAX_THREADS:
         p.error(f"--num-threads={args.num_threads} is out of range: allowed is 1..{MAX_THREADS}")
     if args.trials < 1 or args.episodes < 1:
@@ -144,6 +151,8 @@ def parse_args(argv: list[str] | None):
             check_output_path("--video", args.video, ".mp4")
         if args.plot is not None:
             check_output_path("--plot", args.plot, ".png")
+        if args.env_id is not None:
+            check_env_id(args.env_id)
         if args.gui:
             check_display(HighwayConfig(render_mode="human", backend="traci"))
         for run in args.runs:  # every run folder gets eval/ written into it
@@ -194,8 +203,9 @@ def main(argv: list[str] | None = None) -> int:
             env_configs.append((rows[-1]["profile"], env_cfg.replace(**overrides)))
         wanted = list(args.policy) or ([] if args.no_reference else ["keep", "sumo"])
         if not env_configs:
-            # references alone: the default scenario
-            env_configs = [(args.profile or "paper", scenario().config(args.profile or "paper", **overrides))]
+            # references alone: the scenario --env names (the highway by default)
+            entry = scenario(args.env_id or DEFAULT_ENV_ID)
+            env_configs = [(args.profile or "paper", entry.config(args.profile or "paper", **overrides))]
         unique = {json.dumps(c.to_dict(), sort_keys=True): (name, c) for name, c in env_configs}
         for name, env_cfg in unique.values():
             for policy in wanted:
