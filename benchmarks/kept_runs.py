@@ -178,6 +178,49 @@ def training_curves(frame: pd.DataFrame, name: str, window: int = 250) -> list[s
     return lines
 
 
+def curves_figure(frame: pd.DataFrame, name: str) -> Path | None:
+    """``<name>.png``: the training-time greedy evaluations (``eval_progress.csv``), success and
+    collisions per CAV against episodes, one line per algorithm, reward and variant: the mean
+    over seeds, the band the seeds' lowest and highest."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = frame.drop_duplicates("run")
+    fig, panels = plt.subplots(1, 2, figsize=(10, 3.6))
+    drawn = False
+    for (algo, reward, variant), group in runs.groupby(["algo", "reward", "variant"], sort=False):
+        paths = [RESULTS / name / r / "eval_progress.csv" for r in group["run"]]
+        tables = [pd.read_csv(p).set_index("episodes") for p in paths if p.exists()]
+        tables = [t[~t.index.duplicated(keep="last")] for t in tables]  # a resumed run's repeat
+        if not tables:
+            continue
+        label = f"{algo} {reward.upper()}" + ("" if variant == "default" else f" {variant}")
+        label += f" ({len(tables)} seeds)"
+        for ax, col in zip(panels, ("success_rate", "collisions_per_cav"), strict=True):
+            joined = pd.concat([t[col] for t in tables], axis=1).sort_index()
+            line = ax.plot(joined.index, joined.mean(axis=1), label=label)[0]
+            ax.fill_between(joined.index, joined.min(axis=1), joined.max(axis=1), alpha=0.2,
+                            color=line.get_color())
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    for ax, ylabel in zip(panels, ("greedy success (%)", "collisions per CAV"), strict=True):
+        ax.set_xlabel("training episodes")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    panels[0].legend(fontsize=7)
+    fig.suptitle(f"{name}: training-time greedy evaluations (mean over seeds, band: lowest to highest)",
+                 fontsize=9)
+    fig.tight_layout()
+    path = RESULTS / f"{name}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def differences(frame: pd.DataFrame, first: str, second: str) -> list[str]:
     """``first`` - ``second`` per algorithm, reward and model: the difference of seed means with
     its 95 % Welch interval (the report's), where both have 2 seeds or more."""
@@ -249,6 +292,7 @@ def main() -> None:
     frame.to_csv(RESULTS / f"{args.name}.csv", index=False)
     command = "python benchmarks/kept_runs.py " + shlex.join(a for a in sys.argv[1:] if a != "--summary-only")
     (RESULTS / f"{args.name}.md").write_text(summary(frame, command, args.name))
+    curves_figure(frame, args.name)
     print((RESULTS / f"{args.name}.md").read_text())
 
 
