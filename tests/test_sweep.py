@@ -311,3 +311,35 @@ def test_bad_search_arguments_exit_2_before_ray_starts(tmp_path, capsys, change,
     assert err.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_kept_sweep_skips_finished_cells_and_resumes_a_carried_one_as_the_source_would(tmp_path):
+    """``sweep.keep``: a finished cell is kept without checkpoints; an interrupted one carries its
+    newest checkpoint, and resuming the carried folder trains what resuming the source trains."""
+    from safetensors.numpy import load_file
+
+    from sb3_diffrew.cli import train
+    from sb3_diffrew.sweep.keep import keep_sweep
+
+    src, dest = tmp_path / "work", tmp_path / "kept"
+    for name in ("ippo_dr_p0.5_s0", "ippo_gr_p0.5_s0"):
+        reward = name.split("_")[1]
+        assert train.main(["--algo", "ippo", "--reward", reward, "--episodes", "3", "--checkpoint-every", "2",
+                           "--n-envs", "1",
+                           "--eval-every", "0", "--run-dir", str(src / "runs"), "--run-name", name,
+                           "--no-progress", "--set", "env.warmup_steps=50"]) == 0
+    (src / "runs" / "ippo_gr_p0.5_s0" / DONE_FILE).write_text("{}")  # finished; dr was interrupted
+    carried = keep_sweep(src, dest)
+    done, left = dest / "runs" / "ippo_gr_p0.5_s0", dest / "runs" / "ippo_dr_p0.5_s0"
+    assert (done / "final.safetensors").exists() and not (done / "checkpoints").exists()
+    assert not (done / "tb").exists() and not (left / "tb").exists()
+    assert sorted(p.name for p in carried) == ["ep_0000003.json", "ep_0000003.safetensors"]  # the newest
+    assert sorted(p.name for p in (left / "checkpoints").iterdir()) == sorted(p.name for p in carried)
+    for run in (src / "runs" / "ippo_dr_p0.5_s0", left):
+        assert train.main(["--resume", str(run), "--episodes", "5", "--no-progress"]) == 0
+    ours, theirs = (load_file(str(r / "final.safetensors")) for r in (left, src / "runs" / "ippo_dr_p0.5_s0"))
+    assert ours.keys() == theirs.keys() and all((ours[k] == theirs[k]).all() for k in ours)
+    assert len(pd.read_csv(left / "progress.csv")) == 5
+    (src / "runs" / "ippo_dr_p0.5_s0" / DONE_FILE).write_text("{}")  # it finished: the carry goes
+    keep_sweep(src, dest)
+    assert not (left / "checkpoints").exists()
