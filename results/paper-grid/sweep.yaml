@@ -1,12 +1,12 @@
 name: paper-grid
 algos:
-- mappo
 - madqn
+- mappo
 - qmix
 rewards:
-- gr
 - cr
 - dr
+- gr
 penetrations:
 - 0.25
 - 0.5
