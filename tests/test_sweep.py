@@ -91,6 +91,20 @@ def test_report_marks_cells_without_an_evaluation_as_missing(tiny_sweep, tmp_pat
     assert "| 50% | GR | 0/1 | missing" in (tmp_path / "report" / "report.md").read_text()
 
 
+def test_report_leaves_out_a_run_still_training_and_says_so(tiny_sweep, tmp_path):
+    """A carried cell (a checkpoint, no final model yet): its partial curve must not count as a
+    whole run's in the convergence and return claims."""
+    partial = tmp_path / "training"
+    shutil.copytree(tiny_sweep, partial)
+    (partial / "runs" / "ippo_gr_p0.5_s0" / "final.safetensors").unlink()
+    build_report([partial], tmp_path / "report", window=1)
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "3 run folders of this setting" in text
+    assert "1 still training, left out until they finish (ippo_gr_p0.5_s0)." in text
+    missing = pd.read_csv(tmp_path / "report" / "missing.csv")
+    assert missing[["algo", "reward"]].values.tolist() == [["ippo", "gr"]]
+
+
 def test_report_of_a_sweep_with_no_evaluation_yet_lists_every_cell_as_missing(tiny_sweep, tmp_path):
     partial = tmp_path / "untested"
     shutil.copytree(tiny_sweep, partial)

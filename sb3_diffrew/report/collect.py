@@ -11,7 +11,15 @@ import pandas as pd
 
 from ..common.safe_files import load_yaml_file
 from ..metrics import METRIC_NAMES
-from ..run import CONFIG_FILE, EVAL_DIR, check_no_symlinks, eval_protocol, load_config, own_eval_dir
+from ..run import (
+    CONFIG_FILE,
+    EVAL_DIR,
+    check_no_symlinks,
+    eval_protocol,
+    load_config,
+    named_model,
+    own_eval_dir,
+)
 from ..settings import setting_label
 
 CELL_KEYS = ["algo", "penetration", "reward"]
@@ -31,6 +39,7 @@ class Collected:
     protocol: set[tuple[int, int]] = field(default_factory=set)  # (trials, episodes) seen
     profile: str = "paper"
     setting: str = "paper"  # sb3_diffrew.settings.setting_label of every run here
+    in_progress: list[Path] = field(default_factory=list)  # still training (no final model): left out
 
     def missing(self) -> pd.DataFrame:
         """Expected cells (with seed) that have no evaluation."""
@@ -90,6 +99,7 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
     curves: dict[tuple[str, float, str, int], pd.DataFrame] = {}
     seen: dict[tuple[str, float, str, int], Path] = {}
     protocol: set[tuple[int, int]] = set()
+    in_progress: list[Path] = []
     for run in runs:
         try:
             cfg = load_config(run)
@@ -97,6 +107,9 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
             print(f"warning: skipped {run}: {err}", file=sys.stderr)
             continue
         if setting is not None and setting_label(cfg) != setting:
+            continue
+        if named_model(run, "final") is None:  # a partial curve would count as a whole run's
+            in_progress.append(run)
             continue
         try:
             check_no_symlinks(run)  # its tables are opened: never a pipe that would block the read
@@ -116,7 +129,7 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
     trials = pd.concat(trial_frames, ignore_index=True) if trial_frames else \
         pd.DataFrame(columns=[*CELL_KEYS, "seed", "trial", *METRIC_NAMES, "run"])
     return Collected(trials, curves, expected_grid(specs, list(seen)), list(seen.values()), protocol,
-                     profile or "paper", setting or profile or "paper")
+                     profile or "paper", setting or profile or "paper", in_progress)
 
 
 def _read_run(run: Path, cfg, key, curves: dict, trial_frames: list, protocol: set) -> None:

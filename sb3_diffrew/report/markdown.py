@@ -100,7 +100,9 @@ def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, clai
            "another setting are in another report).", "",
            f"{len(data.runs)} run folders of this setting; "
            f"{data.trials['run'].nunique() if len(data.trials) else 0} "
-           f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation.",
+           f"evaluated ({protocol}); {len(data.grid)} cells expected, {len(missing)} without an evaluation"
+           + (f"; {len(data.in_progress)} still training, left out until they finish "
+              f"({', '.join(p.name for p in data.in_progress)})." if data.in_progress else "."),
            "", "Each run is judged by its `best` model (the paper's \"optimal model\", picked on "
            "training's fixed-seed evaluations), or its `final` one where no `best` was evaluated, in the "
            "evaluation of the cell's own setting (greedy, its profile, penetration and density: "
