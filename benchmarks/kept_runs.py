@@ -40,6 +40,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 KEPT_FILES = ("config.yaml", "command.txt", "progress.csv", "eval_progress.csv", "best.json", "final.json",
               "best.safetensors", "final.safetensors")  # small models (~127 KB for PPO)
 DRIVER = "driver.csv"
+METRIC_DIGITS = (("success_rate_mean", 1), ("lc_freq_mean", 1), ("collisions_per_cav_mean", 3))
 COLUMNS = ("run", "algo", "reward", "variant", "seed", "model", "model_episodes", "success_rate_mean",
            "lc_freq_mean", "collisions_per_cav_mean", "avg_speed_mean", "trials", "episodes")
 
@@ -143,6 +144,9 @@ def summary(frame: pd.DataFrame, command: str, name: str) -> str:
     named = list(dict.fromkeys(frame["variant"]))
     if len(named) == 2:
         lines += ["", *differences(frame, *named)]
+    compared = reward_differences(frame)
+    if compared:
+        lines += ["", *compared]
     lines += ["", *training_curves(frame, name)]
     return "\n".join(lines) + "\n"
 
@@ -232,12 +236,39 @@ def differences(frame: pd.DataFrame, first: str, second: str) -> list[str]:
     for (algo, reward, model), group in frame.groupby(["algo", "reward", "model"], sort=False):
         a, b = group[group["variant"] == first], group[group["variant"] == second]
         cells = []
-        for col, digits in (("success_rate_mean", 1), ("lc_freq_mean", 1), ("collisions_per_cav_mean", 3)):
+        for col, digits in METRIC_DIGITS:
             diff, lo, hi = difference_interval(a[col].to_numpy(float), b[col].to_numpy(float))
             cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
                          else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
         lines.append(f"| {algo} | {reward.upper()} | {model} | {len(a)} vs {len(b)} | "
                      + " | ".join(cells) + " |")
+    return lines
+
+
+def reward_differences(frame: pd.DataFrame) -> list[str]:
+    """DR - each other reward per algorithm, variant and model: the difference of seed means with
+    its 95 % Welch interval (the report's), where both have 2 seeds or more."""
+    from sb3_diffrew.report.stats import difference_interval
+
+    others = [r for r in dict.fromkeys(frame["reward"]) if r != "dr"]
+    if "dr" not in set(frame["reward"]) or not others:
+        return []
+    lines = ["DR - the other rewards, mean over seeds [95 % Welch interval; none below 2 seeds a side]:", "",
+             "| algorithm | variant | model | DR - | seeds | success (points) | LC / CAV-min "
+             "| collisions / CAV |", "|---|---|---|---|---|---|---|---|"]
+    for (algo, variant, model), group in frame.groupby(["algo", "variant", "model"], sort=False):
+        dr = group[group["reward"] == "dr"]
+        for other in others:
+            rest = group[group["reward"] == other]
+            if dr.empty or rest.empty:
+                continue
+            cells = []
+            for col, digits in METRIC_DIGITS:
+                diff, lo, hi = difference_interval(dr[col].to_numpy(float), rest[col].to_numpy(float))
+                cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
+                             else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
+            lines.append(f"| {algo} | {variant} | {model} | {other.upper()} | {len(dr)} vs {len(rest)} | "
+                         + " | ".join(cells) + " |")
     return lines
 
 
