@@ -23,6 +23,7 @@ is written into the run folders (a stress evaluation is never the run's own tabl
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import multiprocessing
 import sys
@@ -41,6 +42,7 @@ DEFAULT_AXES: dict[str, list[float]] = {
     "hdv_lc_assertive": [0.5, 1.0, 2.0],
 }
 REFERENCES = ("keep", "sumo")
+NUMBER_TYPES = ("float", "float | None")  # the scenario fields an axis may vary (values are floats)
 METRICS = ("success_rate", "collisions_per_cav", "lc_freq", "avg_speed")
 # with --objectives: success per objective (the merging zone's ramp CAVs are ``right``)
 OBJECTIVE_COLUMNS = {"success_rate_left": "left", "success_rate_straight": "straight",
@@ -249,8 +251,9 @@ def parse_axes(items: list[str]) -> dict[str, list[float]]:
     axes = {}
     for item in items:
         name, sep, values = item.partition("=")
-        if not sep or name not in DEFAULT_AXES:
-            raise ValueError(f"--axis {item!r}: give NAME=V1,V2,... with NAME one of {sorted(DEFAULT_AXES)}")
+        if not sep or not name.isidentifier():
+            raise ValueError(f"--axis {item!r}: give NAME=V1,V2,... with NAME one of {sorted(DEFAULT_AXES)} "
+                             "or a float field of the runs' scenario")
         try:
             axes[name] = [float(v) for v in values.split(",") if v.strip()]
         except ValueError:
@@ -291,9 +294,14 @@ def main(argv: list[str] | None = None) -> int:
         from .run import load_config
 
         for run in runs:  # every condition is a valid scenario, checked before anything runs
+            scenario = load_config(run).scenario
+            numbers = sorted(f.name for f in dataclasses.fields(scenario) if str(f.type) in NUMBER_TYPES)
             for axis, values in axes.items():
+                if axis not in DEFAULT_AXES and axis not in numbers:
+                    raise ValueError(f"--axis {axis}: not an axis of {run.name}'s scenario: allowed are "
+                                     f"{sorted(DEFAULT_AXES)} and its float fields {numbers}")
                 for value in values:
-                    load_config(run).scenario.replace(**env_overrides(axis, value))
+                    scenario.replace(**env_overrides(axis, value))
         check_no_symlinks(args.out)
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
