@@ -201,16 +201,19 @@ def markdown(summary, command: str, trials: int, episodes: int, seed: int,
     return "\n".join(lines)
 
 
-def heat_maps(summary, out: Path) -> list[Path]:
-    """One figure per metric (success, collisions): a panel per axis, drivers x values."""
+def heat_maps(summary, out: Path, objectives: tuple[str, ...] = ()) -> list[Path]:
+    """One figure per metric (success, collisions, and the success of each of ``objectives``'
+    CAVs): a panel per axis, drivers x values."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     written = []
-    for metric, label, cmap, digits in (("success_rate", "success (%)", "viridis", 0),
-                                        ("collisions_per_cav", "collisions per CAV", "magma_r", 3)):
+    figures = [("success_rate", "success (%)", "viridis", 0),
+               ("collisions_per_cav", "collisions per CAV", "magma_r", 3),
+               *((f"success_rate_{name}", f"{name} success (%)", "viridis", 0) for name in objectives)]
+    for metric, label, cmap, digits in figures:
         axes_names = list(dict.fromkeys(summary["axis"]))
         fig, panels = plt.subplots(1, len(axes_names), figsize=(4.2 * len(axes_names), 3.2), squeeze=False)
         for ax, name in zip(panels[0], axes_names):
@@ -224,7 +227,7 @@ def heat_maps(summary, out: Path) -> list[Path]:
                 grid[i, j] = getattr(r, metric)
                 half[i, j] = (getattr(r, f"{metric}_hi") - getattr(r, f"{metric}_lo")) / 2
             top = float(np.nanmax(grid)) if np.isfinite(grid).any() else 0.0
-            vmax = 100.0 if metric == "success_rate" else max(0.05, top)
+            vmax = 100.0 if metric.startswith("success_rate") else max(0.05, top)
             ax.imshow(grid, cmap=cmap, vmin=0.0, vmax=vmax, aspect="auto")
             for i in range(len(drivers)):
                 for j in range(len(values)):
@@ -238,7 +241,8 @@ def heat_maps(summary, out: Path) -> list[Path]:
         fig.suptitle(f"{label} under conditions not trained on (mean over seeds, ± half the 95 % interval)",
                      fontsize=9)
         fig.tight_layout()
-        path = out / f"stress_{metric.split('_')[0]}.png"
+        name = metric.split("_")[0] if metric in METRICS else f"success_{metric.rpartition('_')[2]}"
+        path = out / f"stress_{name}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
@@ -332,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "python -m sb3_diffrew.stress " + " ".join(a for a in given if a != "--summary-only")
     (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed,
                                                  tuple(args.objectives)))
-    figures = heat_maps(summary, args.out)
+    figures = heat_maps(summary, args.out, tuple(args.objectives))
     print(f"stress matrix: {args.out / 'stress.md'}, {args.out / 'stress.csv'}, "
           + ", ".join(str(f) for f in figures))
     return 0
