@@ -12,7 +12,8 @@ episodes, trial seeds 1000, 1001, ...). What a later reader needs is copied to
 ``progress.csv``, ``eval_progress.csv`` (the training-time evaluations), ``best.json``,
 ``final.json``, the two models (small safetensors) and ``driver.csv`` (their rows). A run
 whose ``driver.csv`` is kept is skipped, so the command resumes where a stopped one ended, on
-this machine or a fresh clone.
+this machine or a fresh clone; ``--carry`` keeps an unfinished run's newest checkpoint in its
+kept folder too (``sb3_diffrew.sweep.keep``), and the command on a fresh clone resumes it.
 ``--jobs`` runs that many at a time (speed only: each run is the run ``train.py`` makes alone).
 
 Writes ``benchmarks/results/<name>.csv`` (every kept row) and ``<name>.md``: per algorithm,
@@ -35,6 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import pandas as pd  # noqa: E402
+
+from sb3_diffrew.persistence import REPLAY_FILE  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 KEPT_FILES = ("config.yaml", "command.txt", "progress.csv", "eval_progress.csv", "best.json", "final.json",
@@ -70,6 +73,8 @@ def one_run(job: tuple) -> list[dict]:
     if (kept / DRIVER).exists():
         return pd.read_csv(kept / DRIVER).to_dict("records")
     run = RESULTS / f"{args.name}_runs" / name
+    if not run.exists() and (kept / "checkpoints").is_dir():  # carried from another machine (--carry)
+        shutil.copytree(kept, run)
     if not (run / "final.safetensors").exists():
         cmd = train_command(algo, reward, seed, variant_args, args, run)
         if (run / "checkpoints").exists():  # stopped: go on from its newest checkpoint
@@ -96,6 +101,8 @@ def one_run(job: tuple) -> list[dict]:
         if (run / file).exists():
             shutil.copyfile(run / file, kept / file)
     pd.DataFrame(rows, columns=list(COLUMNS)).to_csv(kept / DRIVER, index=False)
+    shutil.rmtree(kept / "checkpoints", ignore_errors=True)  # a carry of its unfinished past
+    (kept / REPLAY_FILE).unlink(missing_ok=True)
     print(f"kept {kept.relative_to(ROOT)}", flush=True)
     return rows
 
@@ -302,6 +309,10 @@ def main() -> None:
     p.add_argument("--summary-only", action="store_true",
                    help="train nothing: write <name>.csv and .md from the runs kept so far (the command "
                         "in the .md is the one that trains them, without this flag)")
+    p.add_argument("--carry", action="store_true",
+                   help="train nothing: copy each unfinished run's newest checkpoint (and its compact files) "
+                        "into its kept folder, so the same command on a fresh clone resumes it (printed "
+                        "for git add -f; a MADQN run's replay buffer over 5 MB is not carried: it restarts)")
     p.add_argument("--success-pick", action="store_true",
                    help="also evaluate the checkpoint that best would be when picked on success alone")
     args = p.parse_args(argv)
@@ -311,6 +322,18 @@ def main() -> None:
     # seed-major: every cell's first seed before any second seed
     jobs = [(a, r, v, named[v], s, args) for s in args.seeds for a in args.algos for r in args.rewards
             for v in named]
+    if args.carry:
+        from sb3_diffrew.sweep.keep import keep_cell
+
+        for a, r, v, _, seed, _ in jobs:
+            name = run_name(a, r, v, seed)
+            run, kept = RESULTS / f"{args.name}_runs" / name, RESULTS / args.name / name
+            if run.is_dir() and not (kept / DRIVER).exists():
+                what, files = keep_cell(run, kept)
+                print(f"{name}: {what}")
+                for path in files:
+                    print(f"carried: {path.relative_to(ROOT)}")
+        return
     # spawn: each job's evaluation runs its own SUMO, one simulation per process
     if args.summary_only:
         kept = [RESULTS / args.name / run_name(a, r, v, s) / DRIVER for a, r, v, _, s, _ in jobs]
