@@ -138,6 +138,14 @@ def test_training_seconds_add_the_sessions_of_a_resumed_run(tmp_path):
     assert training_seconds(tmp_path / "none") is None
 
 
+def test_training_seconds_leave_out_a_stopped_process(tmp_path):
+    """A run paused (SIGSTOP) for an hour between two episodes did not train for that hour."""
+    from sb3_diffrew.sweep.cells import training_seconds
+
+    (tmp_path / "progress.csv").write_text("episode,time_s\n1,10.0\n2,11.0\n3,3611.0\n4,3612.5\n")
+    assert training_seconds(tmp_path) == 12.5
+
+
 def test_running_a_finished_sweep_again_trains_nothing(tiny_sweep):
     before = logs(tiny_sweep)
     again = run_sweep([*TINY, "--name", "tiny"], tiny_sweep.parent, timeout=60)

@@ -193,9 +193,15 @@ def evaluate_command(spec: SweepSpec, run: Path) -> list[str]:
             "--episodes", str(spec.eval_episodes), "--no-reference", "--no-progress"]
 
 
+# Longer than this between two logged episodes is a stopped process (SIGSTOP, a suspended
+# machine), not training: an episode takes about a second, a training-time evaluation seconds.
+STOP_GAP_S = 300.0
+
+
 def training_seconds(run: Path) -> float | None:
     """Seconds the run trained for, from its ``progress.csv`` (each session's ``time_s`` starts
-    at 0, so a resumed run's sessions are added); None without one."""
+    at 0, so a resumed run's sessions are added; a gap over ``STOP_GAP_S`` between two episodes
+    is a stop and does not count); None without one."""
     path = run / "progress.csv"
     if not path.exists():
         return None
@@ -206,6 +212,8 @@ def training_seconds(run: Path) -> float | None:
                 now = float(row["time_s"])
                 if now < last:  # a resumed session started its clock again
                     total += last
+                elif now - last > STOP_GAP_S and last > 0:
+                    total -= now - last
                 last = now
     except (ValueError, KeyError, TypeError, csv.Error):
         return None
@@ -258,10 +266,11 @@ def cell_seconds(run: Path) -> tuple[float | None, float | None]:
         done = json.loads((run / DONE_FILE).read_text())
     except (OSError, ValueError):
         return training_seconds(run), None
-    train = done.get("train_s")
+    train = training_seconds(run)  # read again: a cell recorded before stops were left out
+    if train is None and isinstance(done.get("train_s"), (int, float)):
+        train = float(done["train_s"])
     evaluate = done.get("evaluate_s")
-    return (float(train) if isinstance(train, (int, float)) else training_seconds(run),
-            float(evaluate) if isinstance(evaluate, (int, float)) else None)
+    return train, float(evaluate) if isinstance(evaluate, (int, float)) else None
 
 
 @dataclass(frozen=True)
