@@ -36,7 +36,7 @@ Rewards
 
 References
     SUMO's driver (``evaluate.py --policy sumo``) merges every ramp vehicle at the default
-    flows; ``keep`` (every CAV keeps speed and lane) merges none.
+    flows; ``keep`` (every CAV keeps speed and lane) merges almost none.
 
 Version history
     v0: first release (SUMO 1.28).
