@@ -365,3 +365,17 @@ def test_kept_sweep_skips_finished_cells_and_resumes_a_carried_one_as_the_source
     (src / "runs" / "ippo_dr_p0.5_s0" / DONE_FILE).write_text("{}")  # it finished: the carry goes
     keep_sweep(src, dest)
     assert not (left / "checkpoints").exists()
+
+
+def test_a_qmix_cell_without_its_replay_buffer_is_left_to_restart_not_carried(tmp_path):
+    """Resuming QMIX with an empty buffer would be another run than the interrupted one."""
+    from sb3_diffrew.cli import train
+    from sb3_diffrew.sweep.keep import keep_cell
+
+    run = tmp_path / "runs" / "qmix_dr_p0.5_s0"
+    assert train.main(["--algo", "qmix", "--episodes", "2", "--checkpoint-every", "1", "--n-envs", "1",
+                       "--eval-every", "0", "--run-dir", str(run.parent), "--run-name", run.name,
+                       "--no-progress", "--set", "env.warmup_steps=50"]) == 0
+    what, carried = keep_cell(run, tmp_path / "kept" / run.name)
+    assert what.startswith("left to restart") and carried == []
+    assert not (tmp_path / "kept").exists()

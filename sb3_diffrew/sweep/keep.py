@@ -13,9 +13,10 @@ sweep's folder in the repository (e.g. ``results/paper-grid``). For each cell of
 - interrupted, with a checkpoint: the same compact files and its newest checkpoint (model and
   ``.json``) are carried, replacing an older carried one. ``train.py --resume`` trims
   ``progress.csv`` and the evaluations back to that checkpoint and sets aside a newer ``best``,
-  so the carried folder resumes as the source would have. A cell whose algorithm keeps a
-  replay buffer with its checkpoints (MADQN) is carried only if the buffer is within
-  ``--carry-limit-mb`` (a resume without it would be another run); otherwise it restarts.
+  so the carried folder resumes as the source would have. A cell whose algorithm learns from a
+  replay buffer (MADQN; QMIX and VDN, whose buffer is saved only with ``--save-replay``) is
+  carried only with the buffer, within ``--carry-limit-mb`` (a resume without it would be
+  another run); otherwise it restarts.
 
 The carried checkpoints are under ``checkpoints/``, which the repository's ``.gitignore``
 leaves out for runs in progress: the command prints them for ``git add -f``.
@@ -28,8 +29,9 @@ import shutil
 import sys
 from pathlib import Path
 
+from ..algos import entry
 from ..persistence import REPLAY_FILE
-from ..run import CHECKPOINT_DIR, CONFIG_FILE, checkpoints
+from ..run import CHECKPOINT_DIR, CONFIG_FILE, checkpoints, load_config
 from .cells import DONE_FILE
 
 # what only a training in progress needs, never kept
@@ -59,6 +61,8 @@ def keep_cell(src: Path, dest: Path, carry_limit_mb: float = 5.0) -> tuple[str, 
     if newest is None:
         return "not started (no checkpoint yet)", []
     replay = src / REPLAY_FILE
+    if entry(load_config(src).algo).replay_bytes is not None and not replay.exists():
+        return "left to restart: its replay buffer is not saved with its checkpoints", []
     if replay.exists() and replay.stat().st_size > carry_limit_mb * 2**20:
         return (f"left to restart: its replay buffer ({replay.stat().st_size / 2**20:.0f} MB) is over "
                 f"--carry-limit-mb {carry_limit_mb:g}"), []
