@@ -232,31 +232,34 @@ def curves_figure(frame: pd.DataFrame, name: str) -> Path | None:
     return path
 
 
+def difference_cells(a: pd.DataFrame, b: pd.DataFrame) -> list[str]:
+    """Per metric, the mean of ``a``'s seeds minus ``b``'s with its 95 % Welch interval."""
+    from sb3_diffrew.report.stats import difference_interval
+
+    cells = []
+    for col, digits in METRIC_DIGITS:
+        diff, lo, hi = difference_interval(a[col].to_numpy(float), b[col].to_numpy(float))
+        cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
+                     else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
+    return cells
+
+
 def differences(frame: pd.DataFrame, first: str, second: str) -> list[str]:
     """``first`` - ``second`` per algorithm, reward and model: the difference of seed means with
     its 95 % Welch interval (the report's), where both have 2 seeds or more."""
-    from sb3_diffrew.report.stats import difference_interval
-
     lines = [f"{first} - {second}, mean over seeds [95 % Welch interval; none below 2 seeds a side]:", "",
              "| algorithm | reward | model | seeds | success (points) | LC / CAV-min | collisions / CAV |",
              "|---|---|---|---|---|---|---|"]
     for (algo, reward, model), group in frame.groupby(["algo", "reward", "model"], sort=False):
         a, b = group[group["variant"] == first], group[group["variant"] == second]
-        cells = []
-        for col, digits in METRIC_DIGITS:
-            diff, lo, hi = difference_interval(a[col].to_numpy(float), b[col].to_numpy(float))
-            cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
-                         else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
         lines.append(f"| {algo} | {reward.upper()} | {model} | {len(a)} vs {len(b)} | "
-                     + " | ".join(cells) + " |")
+                     + " | ".join(difference_cells(a, b)) + " |")
     return lines
 
 
 def reward_differences(frame: pd.DataFrame) -> list[str]:
     """DR - each other reward per algorithm, variant and model: the difference of seed means with
     its 95 % Welch interval (the report's), where both have 2 seeds or more."""
-    from sb3_diffrew.report.stats import difference_interval
-
     others = [r for r in dict.fromkeys(frame["reward"]) if r != "dr"]
     if "dr" not in set(frame["reward"]) or not others:
         return []
@@ -269,13 +272,8 @@ def reward_differences(frame: pd.DataFrame) -> list[str]:
             rest = group[group["reward"] == other]
             if dr.empty or rest.empty:
                 continue
-            cells = []
-            for col, digits in METRIC_DIGITS:
-                diff, lo, hi = difference_interval(dr[col].to_numpy(float), rest[col].to_numpy(float))
-                cells.append("n/a" if diff != diff else f"{diff:+.{digits}f}" if lo != lo
-                             else f"{diff:+.{digits}f} [{lo:+.{digits}f}, {hi:+.{digits}f}]")
             lines.append(f"| {algo} | {variant} | {model} | {other.upper()} | {len(dr)} vs {len(rest)} | "
-                         + " | ".join(cells) + " |")
+                         + " | ".join(difference_cells(dr, rest)) + " |")
     return lines
 
 
