@@ -144,7 +144,9 @@ def test_the_results_page_is_what_the_report_makes_of_the_kept_grid(tmp_path, mo
         assert not page.exists(), "docs/results.md without the kept grid it is made from"
         return
     monkeypatch.chdir(root)  # the report names the sweep by the path it was given
-    assert main(["results/paper-grid", "--out", str(tmp_path / "results"),
+    kept_long = (root / "results" / "long-runs" / "sweep.yaml").exists()
+    long = ["--long-runs", "results/long-runs"] if kept_long else []
+    assert main(["results/paper-grid", *long, "--out", str(tmp_path / "results"),
                  "--page", str(tmp_path / "results.md")]) == 0
     assert (tmp_path / "results.md").read_text() == page.read_text()
     for name in ("report.md", "headline.md", "tables.csv", "comparisons.csv", "claims.csv", "missing.csv"):

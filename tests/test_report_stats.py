@@ -44,6 +44,17 @@ def test_a_full_window_is_needed_so_a_lucky_first_episode_is_no_convergence():
     assert math.isnan(table["episodes_to_threshold"].iloc[0])
 
 
+def test_episodes_without_a_success_value_do_not_blank_the_smoothed_curve():
+    """At 25 % penetration a third of the episodes end no CAV (success NaN): the curve is the
+    mean of the episodes that have a value, so the run's convergence can still be timed."""
+    success = pd.Series(np.where(np.arange(200) % 3 == 0, np.nan, 80.0))
+    curve = smoothed(success, 10)
+    assert curve.iloc[:9].isna().all() and (curve.iloc[9:] == 80.0).all()
+    assert math.isnan(smoothed(pd.Series(np.r_[np.full(6, np.nan), 90.0, np.full(3, np.nan)]), 10).iloc[-1])
+    table = convergence_episodes(curves({"dr": [success.to_numpy()]}), window=10, threshold=60.0)
+    assert table["episodes_to_threshold"].iloc[0] == 10
+
+
 def test_convergence_is_timed_to_a_common_level_and_to_the_runs_own_final_level():
     # DR reaches 60 % at 150, GR at 300; CR plateaus at 40 % (never 60 %) but fast (90 % of it at 45)
     data = curves({"dr": [ramp(200), ramp(200)], "gr": [ramp(400), ramp(400)],

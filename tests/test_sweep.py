@@ -247,6 +247,34 @@ def test_report_of_plain_run_folders_and_of_two_profiles_keeps_them_apart(tiny_s
     assert len(paper) == 3 * 6 and len(authors) == 1 * 6  # never merged into one cell
 
 
+def test_long_runs_give_figure_3_and_the_later_stages_claim_and_must_be_of_one_setting(
+        tiny_sweep, tmp_path, capsys):
+    """``--long-runs``: their curves are Figure 3, the claim about the later training stages is
+    computed on them (not on the grid), a table says when each took off; long runs of two
+    settings would be two experiments in one figure, refused with exit 2."""
+    import yaml
+
+    from sb3_diffrew.report.__main__ import main as report_main
+
+    long = tmp_path / "long"
+    shutil.copytree(tiny_sweep / "runs", long)
+    report = build_report([tiny_sweep], tmp_path / "report", window=1, long_runs=[long])
+    text = report.read_text()
+    assert "## Figure 3, from the long runs" in text and "(fig3_long_success.png)" in text
+    assert (tmp_path / "report" / "fig3_long_return.png").exists()
+    table = pd.read_csv(tmp_path / "report" / "long_runs.csv")
+    assert len(table) == 4 and set(table["episodes"]) == {2}
+    claims = pd.read_csv(tmp_path / "report" / "claims.csv").set_index("claim")
+    assert claims.loc["CR's return is above GR's in the later training stages",
+                      "computed_on"].startswith("the long runs'")
+    cfg = yaml.safe_load((long / "ippo_dr_p0.5_s0" / "config.yaml").read_text())
+    cfg["profile"] = "authors"
+    (long / "ippo_dr_p0.5_s0" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    with pytest.raises(SystemExit) as exit_info:
+        report_main([str(tiny_sweep), "--long-runs", str(long), "--out", str(tmp_path / "r2")])
+    assert exit_info.value.code == 2 and "one setting" in capsys.readouterr().err
+
+
 def test_qmix_runs_never_update_on_more_threads_than_their_reserved_cpus(tmp_path):
     """QMIX's updates may use the CPUs a run reserved (its env copies wait them out), never more."""
     from sb3_diffrew.sweep.cells import Cell, SweepSpec, train_command

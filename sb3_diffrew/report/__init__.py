@@ -10,6 +10,10 @@ Figure 3), ``fig3_success.png``, ``fig3_collisions.png`` and the tables as CSV (
 Tables use each run's ``best`` model (the paper's "optimal model"), its ``final`` where a run
 has no ``best`` evaluated.
 Partial sweeps work: missing cells are listed and shown as missing.
+
+``--long-runs`` adds runs far longer than the grid's (the paper's Figure 3 is over 50,000
+episodes): their curves become Figure 3 (``fig3_long_*.png``), the claim about the later
+training stages is judged on them, and a table says when each run's training success took off.
 """
 
 from __future__ import annotations
@@ -19,28 +23,39 @@ from pathlib import Path
 from .claims import judge_claims
 from .collect import Collected, collect, run_settings
 from .figures import figure
-from .markdown import headline, render
-from .stats import cell_table, comparison_table, convergence_episodes, stability
+from .markdown import headline, long_section, render
+from .stats import cell_table, comparison_table, convergence_episodes, long_run_table, stability
 
 __all__ = ["build_report", "collect"]
 
 
 def build_report(paths: list[Path], out: Path, window: int = 50,
-                 threshold: float = 60.0) -> Path:
+                 threshold: float = 60.0, long_runs: list[Path] | None = None) -> Path:
     """Everything above, into ``out``; returns the path of ``report.md``. Runs of several
     settings (profiles, or what a run changes from its profile: ``sb3_diffrew.settings``) give
     one report per setting in ``out/<profile>[+<digest>]/`` and an index in ``out``.
-    ``threshold``: the success (%) every cell's convergence is timed to."""
+    ``threshold``: the success (%) every cell's convergence is timed to. ``long_runs``: folders
+    of runs of one setting, far longer than the grid's (the module's docstring)."""
+    long = collect_long(long_runs) if long_runs else None
     settings = run_settings(paths) or ["paper"]
     if len(settings) == 1:
-        return _build(collect(paths, settings[0]), paths, out, window, threshold)
+        return _build(collect(paths, settings[0]), paths, out, window, threshold, long)
     out.mkdir(parents=True, exist_ok=True)
     links = [f"- [{s}]({folder_of(s)}/report.md)" for s in settings
-             if _build(collect(paths, s), paths, out / folder_of(s), window, threshold)]
+             if _build(collect(paths, s), paths, out / folder_of(s), window, threshold, long)]
     index = out / "report.md"
     index.write_text("# Reports, one per setting (runs of two settings are never pooled)\n\n"
                      + "\n".join(links) + "\n")
     return index
+
+
+def collect_long(paths: list[Path]) -> Collected:
+    """The long runs: one setting (two would be two experiments in one figure)."""
+    settings = run_settings(paths)
+    if len(settings) != 1:
+        raise ValueError(f"--long-runs must hold runs of one setting; found {settings or 'none'} "
+                         f"in {[str(p) for p in paths]}")
+    return collect(paths, settings[0])
 
 
 def folder_of(setting: str) -> str:
@@ -50,24 +65,36 @@ def folder_of(setting: str) -> str:
     return setting_id(setting)
 
 
+FIGURES = (("base_return", "return"), ("success_rate", "success"), ("collisions_per_cav", "collisions"))
+
+
+def _figures(data: Collected, out: Path, prefix: str, window: int) -> dict[str, str]:
+    if not data.curves:
+        return {}
+    return {column: figure(data, column, out / f"{prefix}_{name}.png", window).name
+            for column, name in FIGURES}
+
+
 def _build(data: Collected, paths: list[Path], out: Path, window: int,
-           threshold: float) -> Path:
+           threshold: float, long: Collected | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     cells = cell_table(data)
     comparisons = comparison_table(data)
     convergence = convergence_episodes(data, window, threshold)
-    claims = judge_claims(data, window, threshold)
+    claims = judge_claims(data, window, threshold, long)
     missing = data.missing()
-    for name, frame in (("tables", cells), ("comparisons", comparisons), ("convergence", convergence),
-                        ("stability", stability(data, window)), ("claims", claims), ("missing", missing)):
+    tables = [("tables", cells), ("comparisons", comparisons), ("convergence", convergence),
+              ("stability", stability(data, window)), ("claims", claims), ("missing", missing)]
+    takeoff = None if long is None else long_run_table(long, window, threshold)
+    if takeoff is not None:
+        tables.append(("long_runs", takeoff))
+    for name, frame in tables:
         frame.to_csv(out / f"{name}.csv", index=False)
-    figures = {}
-    if data.curves:
-        for column, name in (("base_return", "fig3_return.png"), ("success_rate", "fig3_success.png"),
-                             ("collisions_per_cav", "fig3_collisions.png")):
-            figures[column] = figure(data, column, out / name, window).name
+    figures = _figures(data, out, "fig3", window)
+    long_part = None if long is None or takeoff is None else \
+        long_section(long, takeoff, _figures(long, out, "fig3_long", window), window, threshold)
     path = out / "report.md"
-    path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window))
+    path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window, long_part))
     (out / "headline.md").write_text(headline(data, claims, missing))
     return path
 

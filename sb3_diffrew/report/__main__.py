@@ -1,4 +1,4 @@
-"""python -m sb3_diffrew.report PATHS... [--out DIR] [--smooth EPISODES] [--threshold PCT]"""
+"""python -m sb3_diffrew.report PATHS... [--long-runs PATHS...] [--out DIR] [--page PAGE] [options]"""
 
 from __future__ import annotations
 
@@ -28,6 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--page", type=Path, default=None,
                    help="also write the report as this Markdown page (e.g. docs/results.md), its figures "
                         "and tables in the folder of the same name beside it (docs/results/)")
+    p.add_argument("--long-runs", nargs="+", type=Path, default=None,
+                   help="runs of one setting, far longer than the grid's: Figure 3 and the claim about "
+                        "the later training stages come from them")
     p.add_argument("--smooth", type=int, default=50, help="episodes in the training curves' rolling mean")
     p.add_argument("--threshold", type=float, default=60.0,
                    help="training success (%%) every cell's convergence is timed to")
@@ -42,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.paths[0] / "report" if single else Path("report")
     try:
         check_no_symlinks(out)  # the report is written there: never through a planted link
-        path = build_report(args.paths, out, args.smooth, args.threshold)
+        path = build_report(args.paths, out, args.smooth, args.threshold, args.long_runs)
         if args.page is not None:
             check_no_symlinks(args.page.parent)
             args.page.write_text(page_text(path, args.page))

@@ -161,11 +161,12 @@ def late_return(data: Collected, after: int = 20_000) -> pd.DataFrame:
                                        "from_episode"])
 
 
-def cr_above_gr_later(data: Collected, after: int = 20_000) -> dict:
+def cr_above_gr_later(data: Collected, after: int = 20_000, source: str = "") -> dict:
+    """``source``: where the curves come from when they are not the grid's (the long runs)."""
     table = late_return(data, after)
     start = sorted(set(table["from_episode"])) if len(table) else []
-    on = (f"training curves, mean bias-corrected return from episode {after} on (runs shorter than "
-          f"that: their last half; first episodes used: {', '.join(map(str, start)) or 'none'})")
+    on = (f"{source}training curves, mean bias-corrected return from episode {after} on (runs shorter "
+          f"than that: their last half; first episodes used: {', '.join(map(str, start)) or 'none'})")
     return _curve_claim("CR's return is above GR's in the later training stages", table, "late_return",
                         False, "cr", ("gr",), on, digits=1)
 
@@ -199,10 +200,15 @@ def evaluation_protocol(data: Collected) -> str:
     return f"greedy evaluations of each seed's model ({protocol}), seed means"
 
 
-def judge_claims(data: Collected, window: int, threshold: float = 60.0) -> pd.DataFrame:
+def judge_claims(data: Collected, window: int, threshold: float = 60.0,
+                 long: Collected | None = None) -> pd.DataFrame:
+    """``long``: the long runs, if any; the claim about the later training stages is judged on
+    them (the grid's budget ends before the paper's "later" begins)."""
     comparisons = comparison_table(data)
     on = evaluation_protocol(data)
+    late = cr_above_gr_later(data) if long is None else \
+        cr_above_gr_later(long, source=f"the long runs' (setting `{long.setting}`) ")
     rows = [*converges_faster(data, window, threshold), dr_more_stable(data, window),
             *(evaluated_claim(comparisons, m, on) for m in EVALUATED_CLAIMS),
-            cr_above_gr_later(data), madqn_least_stable(data, window)]
+            late, madqn_least_stable(data, window)]
     return pd.DataFrame(rows, columns=COLUMNS)

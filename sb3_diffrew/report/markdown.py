@@ -91,8 +91,30 @@ def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame) -> st
             "than 2 seeds a side is untestable).\n")
 
 
+def long_section(long: Collected, takeoff: pd.DataFrame, figures: dict[str, str], window: int,
+                 threshold: float) -> list[str]:
+    """The long runs: when (if ever) each one's training success took off, and their curves,
+    which are the paper's Figure 3 (its runs are 50,000 episodes)."""
+    budgets = sorted({int(b) for b in takeoff["episodes"]}) if len(takeoff) else []
+    out = ["## Figure 3, from the long runs: do GR and CR take off, and when?", "",
+           f"Setting `{long.setting}`: {len(takeoff)} finished "
+           f"run{'s' if len(takeoff) != 1 else ''} of {len(long.grid)} declared"
+           + (f" ({', '.join(map(str, budgets))} episodes)" if budgets else "")
+           + (f"; still training, left out until they finish: "
+              f"{', '.join(p.name for p in long.in_progress)}" if long.in_progress else "") + ". "
+           f"`episodes_to_threshold`: the first episode where the training success, smoothed over "
+           f"{window} episodes, reaches {threshold:g} % (empty: never within the budget); "
+           "`final_success`: its mean over the last 10 % of training; greedy: the run's evaluated "
+           "model (its `best`, else its `final`), mean over trials. One seed per cell: a description "
+           "of these runs, not a verdict.", ""]
+    out += [takeoff.round(3).to_markdown(index=False) if len(takeoff) else "no long run has finished yet", ""]
+    out += [f"![long {column}]({name})" for column, name in figures.items()]
+    return out + [""]
+
+
 def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, claims: pd.DataFrame,
-           missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], window: int) -> str:
+           missing: pd.DataFrame, figures: dict[str, str], paths: list[Path], window: int,
+           long_part: list[str] | None = None) -> str:
     protocol = ", ".join(f"{t} trials x {e} episodes" for t, e in sorted(data.protocol)) or "none"
     totals = claims[["supported", "contradicted", "undecided", "untestable"]].sum() if len(claims) else None
     out = [f"# Report: {', '.join(str(p) for p in paths)} (profile {data.profile})", "",
@@ -132,8 +154,11 @@ def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, clai
     out += [comparisons.round(4).to_markdown(index=False) if len(comparisons) else "no cell has DR and "
             "another reward evaluated", ""]
     if figures:
-        out += [f"## Figure 3: training curves (rolling mean over {window} episodes)", ""]
+        title = "Figure 3: training curves" if long_part is None else \
+            "The grid's training curves (Figure 3 is the long runs', below)"
+        out += [f"## {title} (rolling mean over {window} episodes)", ""]
         out += [f"![{column}]({name})" for column, name in figures.items()] + [""]
+    out += long_part or []
     if len(missing):
         out += ["## Missing cells", "", missing.to_markdown(index=False), ""]
     return "\n".join(out)

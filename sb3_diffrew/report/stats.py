@@ -13,8 +13,8 @@ trials (``seed_values``).
 - the paper's statistic: per seed, mean +- std over its trials (the paper's ± is 3 trials of
   one "optimal model");
 - convergence: per seed, the first episode at which the smoothed training success (a full
-  window: no partial windows at the start) reaches a common threshold, and 90 % of the run's
-  own final level;
+  window of episodes: no partial windows at the start; episodes where no CAV ended skipped)
+  reaches a common threshold, and 90 % of the run's own final level;
 - stability: per seed, the standard deviation of the smoothed training success over the last
   half of training around its linear trend (a rising curve is not "unstable").
 """
@@ -159,9 +159,14 @@ def comparison_table(data: Collected) -> pd.DataFrame:
 
 
 def smoothed(series: pd.Series, window: int) -> pd.Series:
-    """Rolling mean over ``window`` episodes; NaN until the window is full, so the first
-    noisy episodes never count as a level reached."""
-    return series.rolling(max(1, window), min_periods=max(1, window)).mean()
+    """Rolling mean over ``window`` episodes; NaN until ``window`` episodes have been played, so
+    the first noisy episodes never count as a level reached. Episodes without a value (no CAV
+    ended in them: common at low penetration) are skipped, a window needing half its episodes
+    with one: a full-window rule would blank every window that holds a single such episode."""
+    window = max(1, window)
+    mean = series.rolling(window, min_periods=max(1, window // 2)).mean()
+    mean.iloc[:window - 1] = np.nan
+    return mean
 
 
 def first_reaching(curve: pd.Series, level: float) -> float:
@@ -217,3 +222,28 @@ def mean_interval(values: np.ndarray) -> tuple[float, float, float]:
         return mean, math.nan, math.nan
     half = float(st.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values)))
     return mean, mean - half, mean + half
+
+
+LONG_RUN_COLUMNS = ["algo", "penetration", "reward", "seed", "episodes", "episodes_to_threshold",
+                    "final_success", "greedy_success", "greedy_collisions_per_cav"]
+
+
+def long_run_table(data: Collected, window: int, threshold: float = 60.0) -> pd.DataFrame:
+    """Per long run: its budget, when its smoothed training success first reached ``threshold``
+    (NaN: never, the question being whether GR and CR take off at all), its final training
+    level, and its evaluated model's greedy success and collisions (mean over trials)."""
+    timing = convergence_episodes(data, window, threshold)
+    budgets = pd.DataFrame([{"algo": a, "penetration": p, "reward": r, "seed": s,
+                             "episodes": int(c["episode"].max())} for (a, p, r, s), c in data.curves.items()],
+                           columns=["algo", "penetration", "reward", "seed", "episodes"])
+    keys = ["algo", "penetration", "reward", "seed"]
+    table = budgets.merge(timing.drop(columns=["threshold", "episodes_to_90pct_final"]), on=keys, how="left")
+    if len(data.trials):
+        greedy = (data.trials.groupby(keys)[["success_rate", "collisions_per_cav"]].mean().reset_index()
+                  .rename(columns={"success_rate": "greedy_success",
+                                   "collisions_per_cav": "greedy_collisions_per_cav"}))
+        table = table.merge(greedy, on=keys, how="left")
+    order = {"gr": 0, "cr": 1, "dr": 2}
+    table = table.reindex(columns=LONG_RUN_COLUMNS)
+    return table.sort_values(keys, key=lambda c: c.map(order) if c.name == "reward" else c,
+                             ignore_index=True)
