@@ -18,12 +18,17 @@ per axis) and ``stress_success.png`` / ``stress_collisions.png`` (heat maps, the
 half-width in each cell) into ``--out``. Every evaluated row is kept in
 ``--out/rows/<protocol>/`` as it finishes, so a stopped command goes on where it was; nothing
 is written into the run folders (a stress evaluation is never the run's own table).
+
+The ``--failures`` worst cells (lowest success, then most collisions, of a learned driver) link
+to their failures: each seed's model drives that condition's episodes again, and
+``--out/failures/<axis>=<value>/<run>/failures.csv`` lists every collision, wrong-lane exit
+and stall with the command that replays it (``python -m sb3_diffrew.replay ... --condition``),
+the first ``--clips`` of them filmed beside it; ``stress.md`` ends with the table of them.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import multiprocessing
 import sys
@@ -32,6 +37,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .conditions import check_condition, env_overrides
 
 DEFAULT_AXES: dict[str, list[float]] = {
     "penetration": [0.25, 0.5, 0.75, 1.0],
@@ -42,18 +49,10 @@ DEFAULT_AXES: dict[str, list[float]] = {
     "hdv_lc_assertive": [0.5, 1.0, 2.0],
 }
 REFERENCES = ("keep", "sumo")
-NUMBER_TYPES = ("float", "float | None")  # the scenario fields an axis may vary (values are floats)
 METRICS = ("success_rate", "collisions_per_cav", "lc_freq", "avg_speed")
 # with --objectives: success per objective (the merging zone's ramp CAVs are ``right``)
 OBJECTIVE_COLUMNS = {"success_rate_left": "left", "success_rate_straight": "straight",
                      "success_rate_right": "right"}
-
-
-def env_overrides(axis: str, value: float) -> dict[str, float]:
-    """The scenario fields an axis value sets (``noise``: both sensor sigmas at once)."""
-    if axis == "noise":
-        return {"obs_noise_position": value, "obs_noise_speed": value}
-    return {axis: value}
 
 
 def driver_of(run: Path) -> str:
@@ -168,6 +167,70 @@ def _cell(mean: float, lo: float, hi: float, digits: int) -> str:
     return f"{mean:.{digits}f}" if lo != lo else f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+def worst_cells(summary, count: int) -> list[tuple[str, float, str]]:
+    """The ``count`` (axis, value, driver) cells of learned drivers with the lowest success, then
+    the most collisions per CAV; only cells where something failed."""
+    ours = summary[~summary["driver"].isin(REFERENCES)]
+    ours = ours[(ours["success_rate"] < 100.0) | (ours["collisions_per_cav"] > 0.0)]
+    ranked = ours.sort_values(["success_rate", "collisions_per_cav"], ascending=[True, False], kind="stable")
+    return [(r.axis, float(r.value), r.driver) for r in ranked.head(max(0, count)).itertuples()]
+
+
+def failure_jobs(cells: list[tuple[str, float, str]], runs: list[Path], trials: int, episodes: int,
+                 seed: int, clips: int, out: Path) -> list[tuple]:
+    """One job per (worst cell, seed's run of its driver)."""
+    by_driver: dict[str, list[Path]] = {}
+    for run in runs:
+        by_driver.setdefault(driver_of(run), []).append(run)
+    return [(str(run), axis, value, trials, episodes, seed, clips,
+             str(out / "failures" / f"{axis}={value:g}"))
+            for axis, value, driver in cells for run in by_driver.get(driver, [])]
+
+
+def find_cell_failures(job: tuple, compute: bool = True) -> dict[str, Any] | None:
+    """One run's failures under one condition (kept: found again from its ``failures.csv``);
+    ``compute=False`` reads what is kept only (None if nothing is)."""
+    import pandas as pd
+
+    from .replay import save_failures
+
+    run, axis, value, trials, episodes, seed, clips, folder = job
+    table = Path(folder) / Path(run).name / "failures.csv"
+    if not table.exists():
+        if not compute:
+            return None
+        import torch
+
+        torch.set_num_threads(1)
+        save_failures(Path(run), Path(folder), trials, episodes, seed, clips, condition=(axis, value))
+    found = pd.read_csv(table)
+    clip = found["clip"].dropna()
+    return {"axis": axis, "value": value, "driver": driver_of(Path(run)), "run": Path(run).name,
+            "table": table, "counts": found["outcome"].value_counts().to_dict(),
+            "clip": table.parent / clip.iloc[0] if len(clip) else None,
+            "command": found["command"].iloc[0] if len(found) else None}
+
+
+def failure_section(found: list[dict[str, Any]], summary, out: Path) -> list[str]:
+    """The worst cells' failures, linked from ``out/stress.md``."""
+    lines = ["### Worst cells: failures you can replay", "",
+             "Each seed's model drove the cell's episodes again; every failure is listed with the "
+             "command that replays it (the same trial seed, episode and decision), the first filmed.", "",
+             "| axis | value | driver | success (%) | run | collisions | wrong lane | stalled | "
+             "failures | first, filmed | replay the first |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for f in found:
+        cell = summary[(summary["axis"] == f["axis"]) & (summary["value"] == f["value"])
+                       & (summary["driver"] == f["driver"])]
+        success = f"{cell['success_rate'].iloc[0]:.1f}" if len(cell) else "n/a"
+        link = f["table"].relative_to(out).as_posix()
+        clip = f"[clip]({f['clip'].relative_to(out).as_posix()})" if f["clip"] is not None else "none"
+        command = f"`{f['command']}`" if f["command"] else "no failure in these episodes"
+        counts = [f["counts"].get(k, 0) for k in ("collision", "wrong_lane", "stalled")]
+        lines.append(f"| {f['axis']} | {f['value']:g} | {f['driver']} | {success} | {f['run']} | "
+                     + " | ".join(map(str, counts)) + f" | [failures.csv]({link}) | {clip} | {command} |")
+    return [*lines, ""]
+
+
 def markdown(summary, command: str, trials: int, episodes: int, seed: int,
              objectives: tuple[str, ...] = ()) -> str:
     """A table per axis; ``objectives``: also the success of those objectives' CAVs alone."""
@@ -249,6 +312,20 @@ def heat_maps(summary, out: Path, objectives: tuple[str, ...] = ()) -> list[Path
     return written
 
 
+def failures_of(summary, runs: list[Path], args: argparse.Namespace, out: Path) -> list[dict[str, Any]]:
+    """The worst cells' failures: found now (in parallel), or, with ``--summary-only``, what is kept."""
+    jobs = failure_jobs(worst_cells(summary, args.failures), runs, args.trials, args.episodes, args.seed,
+                        args.clips, out)
+    if args.summary_only or not jobs:
+        kept = (find_cell_failures(job, compute=False) for job in jobs)
+        return [f for f in kept if f is not None]
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(tqdm(pool.map(find_cell_failures, jobs), total=len(jobs), unit="run",
+                         desc="worst cells' failures"))
+
+
 def parse_axes(items: list[str]) -> dict[str, list[float]]:
     if not items:
         return dict(DEFAULT_AXES)
@@ -280,6 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objectives", nargs="+", default=[], choices=list(OBJECTIVE_COLUMNS.values()),
                    help="also tabulate the success of these objectives' CAVs alone (merge-v0: right, "
                         "its ramp's CAVs; straight, the mainline's)")
+    p.add_argument("--failures", type=int, default=3,
+                   help="link this many worst cells to their failures, each replayable (0: none)")
+    p.add_argument("--clips", type=int, default=1, help="failures filmed per run in each worst cell")
     p.add_argument("--summary-only", action="store_true",
                    help="evaluate nothing: the tables and heat maps of the rows kept so far")
     args = p.parse_args(argv)
@@ -289,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
         axes = parse_axes(args.axis)
         if args.trials < 1 or args.episodes < 1 or args.jobs < 1:
             raise ValueError("--trials, --episodes and --jobs must be >= 1")
+        if args.failures < 0 or args.clips < 0:
+            raise ValueError("--failures and --clips must be >= 0")
         if not 0 <= args.seed or args.seed + args.trials > MAX_SEED:
             raise ValueError(f"--seed {args.seed} with --trials {args.trials} is out of range")
         runs = [find_run_dir(r) for r in args.runs]
@@ -299,13 +381,12 @@ def main(argv: list[str] | None = None) -> int:
 
         for run in runs:  # every condition is a valid scenario, checked before anything runs
             scenario = load_config(run).scenario
-            numbers = sorted(f.name for f in dataclasses.fields(scenario) if str(f.type) in NUMBER_TYPES)
             for axis, values in axes.items():
-                if axis not in DEFAULT_AXES and axis not in numbers:
-                    raise ValueError(f"--axis {axis}: not an axis of {run.name}'s scenario: allowed are "
-                                     f"{sorted(DEFAULT_AXES)} and its float fields {numbers}")
                 for value in values:
-                    scenario.replace(**env_overrides(axis, value))
+                    try:
+                        check_condition(scenario, axis, value, run.name)
+                    except ValueError as err:
+                        raise ValueError(f"--axis {err}") from None
         check_no_symlinks(args.out)
     except (ValueError, FileNotFoundError) as err:
         p.error(str(err))
@@ -332,10 +413,13 @@ def main(argv: list[str] | None = None) -> int:
 
     pd.DataFrame(rows).to_csv(args.out / "stress.csv", index=False)
     summary = summarise(rows)
+    found = failures_of(summary, runs, args, args.out)
     given = sys.argv[1:] if argv is None else argv
     command = "python -m sb3_diffrew.stress " + " ".join(a for a in given if a != "--summary-only")
-    (args.out / "stress.md").write_text(markdown(summary, command, args.trials, args.episodes, args.seed,
-                                                 tuple(args.objectives)))
+    text = markdown(summary, command, args.trials, args.episodes, args.seed, tuple(args.objectives))
+    if found:
+        text += "\n" + "\n".join(failure_section(found, summary, args.out))
+    (args.out / "stress.md").write_text(text)
     figures = heat_maps(summary, args.out, tuple(args.objectives))
     print(f"stress matrix: {args.out / 'stress.md'}, {args.out / 'stress.csv'}, "
           + ", ".join(str(f) for f in figures))

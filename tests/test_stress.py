@@ -14,7 +14,7 @@ def test_the_stress_matrix_drives_every_model_beside_keep_and_sumo_and_resumes(t
     before = {run: sorted(p.name for p in run.iterdir()) for run in runs}
     out = tmp_path / "stress"
     argv = [*map(str, runs), "--axis", "noise=0,2", "--axis", "flow_per_lane=250", "--trials", "1",
-            "--episodes", "1", "--out", str(out)]
+            "--episodes", "1", "--out", str(out), "--failures", "0"]
     assert stress_main(argv) == 0
     rows = pd.read_csv(out / "stress.csv")
     # 3 conditions x (2 seeds' models + keep + sumo: one reference per scenario, the seeds share it)
@@ -69,6 +69,42 @@ def test_a_failure_found_in_an_evaluation_replays_at_the_same_decision(tmp_path)
                      tmp_path / "again.mp4", before=2, after=0)
     assert seen  # the same failure at the same decision
     assert "--trial-seed" in first["command"] and "sb3_diffrew.replay" in first["command"]
+
+
+def test_the_worst_stress_cell_links_to_failures_that_replay_under_its_condition(tmp_path, capsys):
+    """``--failures 1``: the lowest-success cell of a barely trained driver is driven again, its
+    failures listed with commands that name the condition, the first filmed; the command
+    replays it at the same decision. A condition the scenario does not have exits 2."""
+    import pytest
+
+    from sb3_diffrew.replay import main as replay_main
+    from sb3_diffrew.replay import replay
+
+    run = run_train(tmp_path / "runs", "ippo", "dr", episodes=2)
+    out = tmp_path / "stress"
+    argv = [str(run), "--axis", "flow_per_lane=250,500", "--trials", "1", "--episodes", "3", "--seed", "3",
+            "--out", str(out), "--failures", "1", "--clips", "1"]
+    assert stress_main(argv) == 0
+    summary = pd.read_csv(out / "stress.csv")
+    ours = summary[summary["driver"].str.startswith("ippo+dr")].sort_values("success_rate_mean")
+    worst = ours.iloc[0]["value"]
+    table = out / "failures" / f"flow_per_lane={worst:g}" / run.name / "failures.csv"
+    found = pd.read_csv(table)
+    assert len(found) > 0 and found["command"].str.contains(f"--condition flow_per_lane={worst:g}").all()
+    assert (table.parent / found["clip"].iloc[0]).stat().st_size > 0
+    text = (out / "stress.md").read_text()
+    assert "### Worst cells: failures you can replay" in text and f"failures/flow_per_lane={worst:g}/" in text
+    first = found.iloc[0]
+    _, seen = replay(run, int(first["trial_seed"]), int(first["episode"]), int(first["step"]),
+                     tmp_path / "again.mp4", before=1, after=0, condition=("flow_per_lane", worst))
+    assert seen
+    stamp = table.stat().st_mtime_ns
+    assert stress_main([*argv, "--summary-only"]) == 0 and table.stat().st_mtime_ns == stamp  # kept, reused
+    assert "### Worst cells" in (out / "stress.md").read_text()
+    with pytest.raises(SystemExit) as stop:
+        replay_main([str(run), "--trial-seed", "3", "--episode", "0", "--step", "1",
+                     "--condition", "gravity=2"])
+    assert stop.value.code == 2 and "gravity" in capsys.readouterr().err
 
 
 def test_success_per_objective_is_tabulated_with_its_interval_when_asked():
