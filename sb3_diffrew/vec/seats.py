@@ -185,11 +185,10 @@ class SeatedEnv:
                  with_state: bool = False, decision_interval: int = SeatConfig.decision_interval,
                  seat_order: str = SeatConfig.seat_order, horizon: str = SeatConfig.horizon) -> None:
         self.seats = SeatConfig(n_seats, decision_interval, seat_order, horizon).for_env(env_config)
-        self.decision_interval, self.seat_order, self.horizon = decision_interval, seat_order, horizon
         self.scenario = scenario_of(env_config)
         self.base = self.scenario.make_env(env_config)
         self.env = make_reward_env(self.base, reward, reward_config or RewardConfig())
-        self.n_seats, self.with_state = n_seats, with_state
+        self.with_state = with_state
         self.obs_dim, self.state_dim = self.base.obs_dim, seat_state_dim(env_config, n_seats)
         self._episode_steps = env_config.episode_steps
         self._seat_of: dict[int, int] = {}  # env slot (agent cav_k) -> seat
@@ -197,6 +196,23 @@ class SeatedEnv:
         self._cooling: set[int] = set()  # seats freed by the last step: empty for one decision
         self._empty_masks = np.tile(self.scenario.keep_mask(), (n_seats, 1))
         self._account = EpisodeAccount(self.base, n_seats)
+
+    # the seat settings live once, in ``self.seats``
+    @property
+    def n_seats(self) -> int:
+        return self.seats.n_seats
+
+    @property
+    def decision_interval(self) -> int:
+        return self.seats.decision_interval
+
+    @property
+    def seat_order(self) -> str:
+        return self.seats.seat_order
+
+    @property
+    def horizon(self) -> str:
+        return self.seats.horizon
 
     def _new_episode(self) -> None:
         self._account.new_episode()
