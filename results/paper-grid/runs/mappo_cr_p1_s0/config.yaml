@@ -2,6 +2,7 @@ config_version: 1
 algo: mappo
 reward: cr
 profile: paper
+env_id: highway-v0
 seed: 0
 episodes: 3000
 n_envs: 1
