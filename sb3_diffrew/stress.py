@@ -64,18 +64,31 @@ def driver_of(run: Path) -> str:
     return f"{cfg.algo}+{cfg.reward} ({setting_id(setting_label(cfg))})"
 
 
-def row_key(run: Path) -> str:
-    """A run's name in ``rows/``: its folder name and a digest of its path (two sweeps' runs
-    may share a name)."""
+def _digest(data: bytes) -> str:
     import hashlib
 
-    return f"{run.name}-{hashlib.sha1(str(Path(run).resolve()).encode()).hexdigest()[:8]}"
+    return hashlib.sha1(data).hexdigest()[:8]
+
+
+def row_key(run: Path) -> str:
+    """A model's name in ``rows/``: its run folder's name and a digest of its ``best`` model
+    (two sweeps' runs may share a name; a clone elsewhere finds its rows again)."""
+    return f"{Path(run).name}-{_digest((Path(run) / 'best.safetensors').read_bytes())}"
+
+
+def scenario_key(run: Path) -> str:
+    """A digest of the scenario ``run`` drives: the references' rows are one per scenario."""
+    from .run import load_config
+
+    scenario = load_config(Path(run)).scenario.to_dict()
+    return _digest(json.dumps(scenario, sort_keys=True, default=str).encode())
 
 
 def row_path(job: tuple) -> Path:
     """Where a job's row is kept: ``rows/<protocol>/<axis>=<value>__<model or reference>.json``."""
     target, axis, value, *_, rows_dir = job
-    name = f"{target[0]}@{row_key(Path(target[1]))}" if isinstance(target, tuple) else row_key(Path(target))
+    name = f"{target[0]}@{scenario_key(Path(target[1]))}" if isinstance(target, tuple) \
+        else row_key(Path(target))
     return Path(rows_dir) / f"{axis}={value:g}__{name}.json"
 
 
