@@ -250,8 +250,9 @@ def test_report_of_plain_run_folders_and_of_two_profiles_keeps_them_apart(tiny_s
 def test_long_runs_give_figure_3_and_the_later_stages_claim_and_must_be_of_one_setting(
         tiny_sweep, tmp_path, capsys):
     """``--long-runs``: their curves are Figure 3, the claim about the later training stages is
-    computed on them (not on the grid), a table says when each took off; long runs of two
-    settings would be two experiments in one figure, refused with exit 2."""
+    computed on them (not on the grid), a table says when each took off (a run still training:
+    as far as it has come, marked so); long runs of two settings would be two experiments in one
+    figure, refused with exit 2."""
     import yaml
 
     from sb3_diffrew.report.__main__ import main as report_main
@@ -267,6 +268,12 @@ def test_long_runs_give_figure_3_and_the_later_stages_claim_and_must_be_of_one_s
     claims = pd.read_csv(tmp_path / "report" / "claims.csv").set_index("claim")
     assert claims.loc["CR's return is above GR's in the later training stages",
                       "computed_on"].startswith("the long runs'")
+    (long / "madqn_gr_p0.5_s0" / "final.safetensors").unlink()  # as if still training
+    build_report([tiny_sweep], tmp_path / "report", window=1, long_runs=[long])
+    table = pd.read_csv(tmp_path / "report" / "long_runs.csv").set_index(["algo", "reward"])
+    assert table.loc[("madqn", "gr"), "status"] == "training"
+    assert table.loc[("ippo", "gr"), "status"] == "finished"
+    assert "still training (drawn and listed" in (tmp_path / "report" / "report.md").read_text()
     cfg = yaml.safe_load((long / "ippo_dr_p0.5_s0" / "config.yaml").read_text())
     cfg["profile"] = "authors"
     (long / "ippo_dr_p0.5_s0" / "config.yaml").write_text(yaml.safe_dump(cfg))

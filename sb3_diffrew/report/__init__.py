@@ -21,7 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .claims import judge_claims
-from .collect import Collected, collect, run_settings
+from .collect import Collected, collect, run_settings, with_partial_curves
 from .figures import figure
 from .markdown import headline, long_section, render
 from .stats import cell_table, comparison_table, convergence_episodes, long_run_table, stability
@@ -85,14 +85,16 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
     missing = data.missing()
     tables = [("tables", cells), ("comparisons", comparisons), ("convergence", convergence),
               ("stability", stability(data, window)), ("claims", claims), ("missing", missing)]
-    takeoff = None if long is None else long_run_table(long, window, threshold)
-    if takeoff is not None:
+    long_part = None
+    if long is not None:  # runs still training are drawn and tabulated as such, never judged
+        drawn = with_partial_curves(long)
+        training = tuple(k for k in drawn.curves if k not in long.curves)
+        takeoff = long_run_table(drawn, window, threshold, training)
         tables.append(("long_runs", takeoff))
+        long_part = long_section(long, takeoff, _figures(drawn, out, "fig3_long", window), window, threshold)
     for name, frame in tables:
         frame.to_csv(out / f"{name}.csv", index=False)
     figures = _figures(data, out, "fig3", window)
-    long_part = None if long is None or takeoff is None else \
-        long_section(long, takeoff, _figures(long, out, "fig3_long", window), window, threshold)
     path = out / "report.md"
     path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window, long_part))
     (out / "headline.md").write_text(headline(data, claims, missing))

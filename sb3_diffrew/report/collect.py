@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import sys
 from dataclasses import dataclass, field
@@ -132,13 +133,36 @@ def collect(paths: list[Path], setting: str | None = None) -> Collected:
                      profile or "paper", setting or profile or "paper", in_progress)
 
 
+def read_curve(run: Path) -> pd.DataFrame | None:
+    """``run``'s training curve (``CURVE_COLUMNS`` and ``base_return``), None without one."""
+    if not (run / "progress.csv").exists():
+        return None
+    progress = pd.read_csv(run / "progress.csv")
+    centering = progress["reward_centering"] if "reward_centering" in progress else 0.0
+    # CR's return with its centering added back (bias-corrected, the paper's Figure 3)
+    return progress[CURVE_COLUMNS].assign(base_return=progress["team_return"] - centering)
+
+
+def with_partial_curves(data: Collected) -> Collected:
+    """``data`` with the curves so far of its runs still training: to draw and to say how far
+    they have come, never to judge (a partial curve is not a whole run's)."""
+    curves = dict(data.curves)
+    for run in data.in_progress:
+        try:
+            cfg = load_config(run)
+            curve = read_curve(run)
+        except (ValueError, FileNotFoundError, pd.errors.ParserError, pd.errors.EmptyDataError, KeyError):
+            continue
+        if curve is not None and len(curve):
+            curves[cfg.algo, float(cfg.env["penetration"]), cfg.reward, int(cfg.seed)] = curve
+    return dataclasses.replace(data, curves=curves)
+
+
 def _read_run(run: Path, cfg, key, curves: dict, trial_frames: list, protocol: set) -> None:
     """One run's training curve and the trials of its own setting, into the collections."""
-    if (run / "progress.csv").exists():
-        progress = pd.read_csv(run / "progress.csv")
-        centering = progress["reward_centering"] if "reward_centering" in progress else 0.0
-        # CR's return with its centering added back (bias-corrected, the paper's Figure 3)
-        curves[key] = progress[CURVE_COLUMNS].assign(base_return=progress["team_return"] - centering)
+    curve = read_curve(run)
+    if curve is not None:
+        curves[key] = curve
     # the evaluation of the cell's own setting (greedy, its profile, penetration, density);
     # a folder from before the settings had one eval/ for whatever ran last
     own = own_eval_dir(run, cfg)

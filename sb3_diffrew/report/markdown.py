@@ -95,19 +95,20 @@ def long_section(long: Collected, takeoff: pd.DataFrame, figures: dict[str, str]
                  threshold: float) -> list[str]:
     """The long runs: when (if ever) each one's training success took off, and their curves,
     which are the paper's Figure 3 (its runs are 50,000 episodes)."""
-    budgets = sorted({int(b) for b in takeoff["episodes"]}) if len(takeoff) else []
+    finished = takeoff[takeoff["status"] == "finished"]
+    budgets = sorted({int(b) for b in finished["episodes"]})
     out = ["## Figure 3, from the long runs: do GR and CR take off, and when?", "",
-           f"Setting `{long.setting}`: {len(takeoff)} finished "
-           f"run{'s' if len(takeoff) != 1 else ''} of {len(long.grid)} declared"
+           f"Setting `{long.setting}`: {len(finished)} finished "
+           f"run{'s' if len(finished) != 1 else ''} of {len(long.grid)} declared"
            + (f" ({', '.join(map(str, budgets))} episodes)" if budgets else "")
-           + (f"; still training, left out until they finish: "
+           + (f"; still training (drawn and listed as far as they have come, not judged): "
               f"{', '.join(p.name for p in long.in_progress)}" if long.in_progress else "") + ". "
            f"`episodes_to_threshold`: the first episode where the training success, smoothed over "
-           f"{window} episodes, reaches {threshold:g} % (empty: never within the budget); "
-           "`final_success`: its mean over the last 10 % of training; greedy: the run's evaluated "
+           f"{window} episodes, reaches {threshold:g} % (empty: not within its episodes); "
+           "`final_success`: its mean over the last 10 % of them; greedy: the run's evaluated "
            "model (its `best`, else its `final`), mean over trials. One seed per cell: a description "
            "of these runs, not a verdict.", ""]
-    out += [takeoff.round(3).to_markdown(index=False) if len(takeoff) else "no long run has finished yet", ""]
+    out += [takeoff.round(3).to_markdown(index=False) if len(takeoff) else "no long run has started yet", ""]
     out += [f"![long {column}]({name})" for column, name in figures.items()]
     return out + [""]
 

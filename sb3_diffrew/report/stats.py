@@ -224,20 +224,24 @@ def mean_interval(values: np.ndarray) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-LONG_RUN_COLUMNS = ["algo", "penetration", "reward", "seed", "episodes", "episodes_to_threshold",
+LONG_RUN_COLUMNS = ["algo", "penetration", "reward", "seed", "status", "episodes", "episodes_to_threshold",
                     "final_success", "greedy_success", "greedy_collisions_per_cav"]
 
 
-def long_run_table(data: Collected, window: int, threshold: float = 60.0) -> pd.DataFrame:
-    """Per long run: its budget, when its smoothed training success first reached ``threshold``
-    (NaN: never, the question being whether GR and CR take off at all), its final training
-    level, and its evaluated model's greedy success and collisions (mean over trials)."""
+def long_run_table(data: Collected, window: int, threshold: float = 60.0,
+                   training: tuple[tuple[str, float, str, int], ...] = ()) -> pd.DataFrame:
+    """Per long run: its episodes, when its smoothed training success first reached
+    ``threshold`` (NaN: never, the question being whether GR and CR take off at all), its final
+    training level (so far, for the ``training`` ones: still running), and its evaluated
+    model's greedy success and collisions (mean over trials)."""
     timing = convergence_episodes(data, window, threshold)
     budgets = pd.DataFrame([{"algo": a, "penetration": p, "reward": r, "seed": s,
                              "episodes": int(c["episode"].max())} for (a, p, r, s), c in data.curves.items()],
                            columns=["algo", "penetration", "reward", "seed", "episodes"])
     keys = ["algo", "penetration", "reward", "seed"]
     table = budgets.merge(timing.drop(columns=["threshold", "episodes_to_90pct_final"]), on=keys, how="left")
+    table["status"] = ["training" if tuple(k) in training else "finished"
+                       for k in table[keys].itertuples(index=False)]
     if len(data.trials):
         greedy = (data.trials.groupby(keys)[["success_rate", "collisions_per_cav"]].mean().reset_index()
                   .rename(columns={"success_rate": "greedy_success",
