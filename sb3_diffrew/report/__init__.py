@@ -85,7 +85,7 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
     missing = data.missing()
     tables = [("tables", cells), ("comparisons", comparisons), ("convergence", convergence),
               ("stability", stability(data, window)), ("claims", claims), ("missing", missing)]
-    long_part = None
+    long_part, takeoff = None, None
     if long is not None:  # runs still training are drawn and tabulated as such, never judged
         drawn = with_partial_curves(long)
         training = tuple(k for k in drawn.curves if k not in long.curves)
@@ -97,6 +97,6 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
     figures = _figures(data, out, "fig3", window)
     path = out / "report.md"
     path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window, long_part))
-    (out / "headline.md").write_text(headline(data, claims, missing))
+    (out / "headline.md").write_text(headline(data, claims, missing, takeoff))
     return path
 

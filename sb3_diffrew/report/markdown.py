@@ -77,18 +77,30 @@ def table_title(algo: str) -> str:
     return f"{algo.upper()} (not in the paper: no paper values beside it)"
 
 
-def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame) -> str:
+def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame,
+             takeoff: pd.DataFrame | None = None) -> str:
     """One paragraph for a front page (the README's block ``<!-- kept: docs/results/headline.md -->``):
-    how far the grid has run and the claims' verdicts over its cells, never a point estimate."""
+    how far the grid (and the long runs, ``takeoff``) have run and the claims' verdicts over its
+    cells, never a point estimate."""
     evaluated = len(data.grid) - len(missing)
     seeds = sorted(int(s) for s in data.trials["seed"].unique()) if len(data.trials) else []
     totals = claims[["supported", "contradicted", "undecided", "untestable"]].sum() if len(claims) else None
-    verdicts = ", ".join(f"{int(totals[v])} {v}" for v in totals.index) if totals is not None else "none yet"
+    verdicts = ", ".join(f"{int(totals[v])} {v}" for v in totals.index) \
+        if totals is not None and totals.sum() else "no cell has what a claim needs yet"
     return (f"**The paper's question, as far as the grid has run:** {evaluated} of {len(data.grid)} runs "
             f"evaluated (seeds {', '.join(map(str, seeds)) or 'none'}; setting `{data.setting}`). The "
             f"paper's claims, judged per cell on intervals over seeds: {verdicts} "
             "([docs/results.md](docs/results.md): every claim, table and figure; a claim with fewer "
-            "than 2 seeds a side is untestable).\n")
+            "than 2 seeds a side is untestable)." + _long_line(takeoff) + "\n")
+
+
+def _long_line(takeoff: pd.DataFrame | None) -> str:
+    if takeoff is None:
+        return ""
+    done = takeoff[takeoff["status"] == "finished"]
+    running = takeoff[takeoff["status"] == "training"]
+    far = ", ".join(f"{r.algo} {r.reward.upper()} at episode {int(r.episodes)}" for r in running.itertuples())
+    return (f" Long runs (Figure 3): {len(done)} finished" + (f"; training: {far}" if far else "") + ".")
 
 
 def long_section(long: Collected, takeoff: pd.DataFrame, figures: dict[str, str], window: int,
