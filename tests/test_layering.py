@@ -14,14 +14,15 @@ FLOORS = {
     "sb3_diffrew.configs": 0, "sb3_diffrew.trackers": 0,
     "sb3_diffrew": 0,  # the package's root: its version only
     "sb3_diffrew.rewards": 1, "sb3_diffrew.metrics": 1, "sb3_diffrew.profiles": 1,
+    "sb3_diffrew.conditions": 1,  # a scenario varied along one axis
     "sb3_diffrew.vec": 3,  # the vector layer: seats, VecEnvs, centering, the stack, pipelining
     "sb3_diffrew.persistence": 4,
     "sb3_diffrew.algos": 6,
     "sb3_diffrew.run": 7,
     "sb3_diffrew.settings": 8,
     "sb3_diffrew.evaluation": 9, "sb3_diffrew.plot": 9, "sb3_diffrew.report": 9, "sb3_diffrew.sweep": 9,
-    "sb3_diffrew.callbacks": 10, "sb3_diffrew.export": 10, "sb3_diffrew.stress": 10, "sb3_diffrew.replay": 10,
-    "sb3_diffrew.training": 11,
+    "sb3_diffrew.callbacks": 10, "sb3_diffrew.export": 10, "sb3_diffrew.replay": 10,
+    "sb3_diffrew.training": 11, "sb3_diffrew.stress": 11,  # the stress matrix links failures to replay
     "sb3_diffrew.cli": 12, "sb3_diffrew.__main__": 13,
 }
 
