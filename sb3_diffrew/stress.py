@@ -244,14 +244,25 @@ def failure_section(found: list[dict[str, Any]], summary, out: Path) -> list[str
     return [*lines, ""]
 
 
+def legend(runs: list[Path]) -> dict[str, str]:
+    """Each driver's name and the setting it names (its profile and what it changes)."""
+    from .run import load_config
+    from .settings import setting_label
+
+    return {driver_of(run): setting_label(load_config(run)) for run in runs}
+
+
 def markdown(summary, command: str, trials: int, episodes: int, seed: int,
-             objectives: tuple[str, ...] = ()) -> str:
-    """A table per axis; ``objectives``: also the success of those objectives' CAVs alone."""
+             objectives: tuple[str, ...] = (), drivers: dict[str, str] | None = None) -> str:
+    """A table per axis; ``objectives``: also the success of those objectives' CAVs alone;
+    ``drivers``: each driver's setting, listed under the command."""
     lines = [f"`{command}`", "",
              f"Greedy `best` models, {trials} trials x {episodes} episodes per condition (trial seeds "
              f"{seed}-{seed + trials - 1}), beside `keep` and SUMO's driver on the same episodes; mean "
              "over seeds [95 % t interval; none with one seed]. Each axis varied alone from each run's "
              "scenario.", ""]
+    if drivers:
+        lines += ["Drivers:", "", *(f"- `{name}`: {label}" for name, label in sorted(drivers.items())), ""]
     for axis, group in summary.groupby("axis", sort=False):
         extra = "".join(f" {name} success (%) |" for name in objectives)
         lines += [f"### {axis}", "", f"| value | driver | seeds | success (%) |{extra} collisions / CAV "
@@ -429,7 +440,8 @@ def main(argv: list[str] | None = None) -> int:
     found = failures_of(summary, runs, args, args.out)
     given = sys.argv[1:] if argv is None else argv
     command = "python -m sb3_diffrew.stress " + " ".join(a for a in given if a != "--summary-only")
-    text = markdown(summary, command, args.trials, args.episodes, args.seed, tuple(args.objectives))
+    text = markdown(summary, command, args.trials, args.episodes, args.seed, tuple(args.objectives),
+                    legend(runs))
     if found:
         text += "\n" + "\n".join(failure_section(found, summary, args.out))
     (args.out / "stress.md").write_text(text)

@@ -24,6 +24,7 @@ def test_the_stress_matrix_drives_every_model_beside_keep_and_sumo_and_resumes(t
     assert set(zip(rows["axis"], rows["value"])) == {("noise", 0.0), ("noise", 2.0), ("flow_per_lane", 250.0)}
     text = (out / "stress.md").read_text()
     assert "### noise" in text and "### flow_per_lane" in text and "SUMO's driver succeeds" in text
+    assert "Drivers:\n\n- `ippo+dr (" in text  # each driver's setting named
     assert (out / "stress_success.png").stat().st_size > 0 and (out / "stress_collisions.png").exists()
     assert {run: sorted(p.name for p in run.iterdir()) for run in runs} == before  # nothing written there
     kept = sorted((out / "rows").glob("*/*.json"))
