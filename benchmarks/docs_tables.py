@@ -10,12 +10,15 @@ A block in a page of ``docs/`` (or the README) is
     <!-- /kept -->
 
 and holds exactly the named file's text (a table a benchmark script wrote from its kept
-results). ``tests/test_benchmarks.py`` checks that every block is current.
+results), its relative links (figures, clips, tables beside the file) pointing from the page.
+``tests/test_benchmarks.py`` checks that every block is current.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import posixpath
 import re
 import sys
 from pathlib import Path
@@ -28,19 +31,28 @@ def pages() -> list[Path]:
     return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def refreshed(text: str) -> str:
+LINK = re.compile(r"\]\((?!https?:|#|/)([^)]+)\)")
+
+
+def rebased(body: str, source: Path, page: Path) -> str:
+    """``body``'s relative links, written from ``source``'s folder, as seen from ``page``'s."""
+    folder = Path(os.path.relpath(source.parent, page.parent)).as_posix()
+    return body if folder == "." else LINK.sub(lambda m: f"]({posixpath.normpath(f'{folder}/{m[1]}')})", body)
+
+
+def refreshed(text: str, page: Path = ROOT / "README.md") -> str:
     def fill(match: re.Match) -> str:
         source = ROOT / match["path"]
         if not source.is_file():
             raise SystemExit(f"kept block names {match['path']}, which does not exist")
-        body = source.read_text()
+        body = rebased(source.read_text(), source, page)
         return match[1] + body + ("" if body.endswith("\n") else "\n") + match[4]
 
     return BLOCK.sub(fill, text)
 
 
 def stale() -> list[str]:
-    return [str(p.relative_to(ROOT)) for p in pages() if refreshed(p.read_text()) != p.read_text()]
+    return [str(p.relative_to(ROOT)) for p in pages() if refreshed(p.read_text(), p) != p.read_text()]
 
 
 def main() -> int:
@@ -54,7 +66,7 @@ def main() -> int:
         return 1 if old else 0
     for page in pages():
         text = page.read_text()
-        new = refreshed(text)
+        new = refreshed(text, page)
         if new != text:
             page.write_text(new)
             print(f"updated {page.relative_to(ROOT)}")

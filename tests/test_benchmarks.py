@@ -123,9 +123,13 @@ def test_lane_changes_sorts_each_change_by_where_it_takes_the_cav(tmp_path):
 def test_every_kept_table_in_the_docs_is_its_files_text():
     """Numbers the docs quote from kept results are copied by benchmarks/docs_tables.py, never
     typed: a block that differs from its file fails here."""
-    from benchmarks.docs_tables import BLOCK, pages, refreshed, stale
+    from benchmarks.docs_tables import BLOCK, ROOT, pages, rebased, refreshed, stale
 
     assert stale() == []
+    # a kept file's own links (its figures, clips) still lead there from the page that quotes it
+    body = "![a](x.png) [b](https://e.org) [c](#top) [d](f/t.csv)"
+    assert rebased(body, ROOT / "benchmarks/results/s/stress.md", ROOT / "docs/page.md") == \
+        "![a](../benchmarks/results/s/x.png) [b](https://e.org) [c](#top) [d](../benchmarks/results/s/f/t.csv)"
     page = "<!-- kept: benchmarks/results/driver_team.md -->\ntyped by hand\n<!-- /kept -->\n"
     assert "typed by hand" not in refreshed(page) and BLOCK.search(page)
     assert pages()

@@ -18,6 +18,7 @@ training stages is judged on them, and a table says when each run's training suc
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from .claims import judge_claims
@@ -30,16 +31,18 @@ __all__ = ["build_report", "collect"]
 
 
 def build_report(paths: list[Path], out: Path, window: int = 50,
-                 threshold: float = 60.0, long_runs: list[Path] | None = None) -> Path:
+                 threshold: float = 60.0, long_runs: list[Path] | None = None,
+                 page: Path | None = None) -> Path:
     """Everything above, into ``out``; returns the path of ``report.md``. Runs of several
     settings (profiles, or what a run changes from its profile: ``sb3_diffrew.settings``) give
     one report per setting in ``out/<profile>[+<digest>]/`` and an index in ``out``.
     ``threshold``: the success (%) every cell's convergence is timed to. ``long_runs``: folders
-    of runs of one setting, far longer than the grid's (the module's docstring)."""
+    of runs of one setting, far longer than the grid's (the module's docstring). ``page``: where
+    the report will also be written as a page (the headline links there)."""
     long = collect_long(long_runs) if long_runs else None
     settings = run_settings(paths) or ["paper"]
     if len(settings) == 1:
-        return _build(collect(paths, settings[0]), paths, out, window, threshold, long)
+        return _build(collect(paths, settings[0]), paths, out, window, threshold, long, page)
     out.mkdir(parents=True, exist_ok=True)
     links = [f"- [{s}]({folder_of(s)}/report.md)" for s in settings
              if _build(collect(paths, s), paths, out / folder_of(s), window, threshold, long)]
@@ -76,7 +79,7 @@ def _figures(data: Collected, out: Path, prefix: str, window: int) -> dict[str, 
 
 
 def _build(data: Collected, paths: list[Path], out: Path, window: int,
-           threshold: float, long: Collected | None = None) -> Path:
+           threshold: float, long: Collected | None = None, page: Path | None = None) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     cells = cell_table(data)
     comparisons = comparison_table(data)
@@ -97,6 +100,7 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
     figures = _figures(data, out, "fig3", window)
     path = out / "report.md"
     path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window, long_part))
-    (out / "headline.md").write_text(headline(data, claims, missing, takeoff))
+    link = "report.md" if page is None else Path(os.path.relpath(page, out)).as_posix()
+    (out / "headline.md").write_text(headline(data, claims, missing, takeoff, link))
     return path
 

@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.paths[0] / "report" if single else Path("report")
     try:
         check_no_symlinks(out)  # the report is written there: never through a planted link
-        path = build_report(args.paths, out, args.smooth, args.threshold, args.long_runs)
+        path = build_report(args.paths, out, args.smooth, args.threshold, args.long_runs, args.page)
         if args.page is not None:
             check_no_symlinks(args.page.parent)
             args.page.write_text(page_text(path, args.page))

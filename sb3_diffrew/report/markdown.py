@@ -78,10 +78,10 @@ def table_title(algo: str) -> str:
 
 
 def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame,
-             takeoff: pd.DataFrame | None = None) -> str:
+             takeoff: pd.DataFrame | None = None, page: str = "report.md") -> str:
     """One paragraph for a front page (the README's block ``<!-- kept: docs/results/headline.md -->``):
     how far the grid (and the long runs, ``takeoff``) have run and the claims' verdicts over its
-    cells, never a point estimate."""
+    cells, never a point estimate. ``page``: the full report, relative to the headline's folder."""
     evaluated = len(data.grid) - len(missing)
     seeds = sorted(int(s) for s in data.trials["seed"].unique()) if len(data.trials) else []
     totals = claims[["supported", "contradicted", "undecided", "untestable"]].sum() if len(claims) else None
@@ -90,7 +90,7 @@ def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame,
     return (f"**The paper's question, as far as the grid has run:** {evaluated} of {len(data.grid)} runs "
             f"evaluated (seeds {', '.join(map(str, seeds)) or 'none'}; setting `{data.setting}`). The "
             f"paper's claims, judged per cell on intervals over seeds: {verdicts} "
-            "([docs/results.md](docs/results.md): every claim, table and figure; a claim with fewer "
+            f"([the full report]({page}): every claim, table and figure; a claim with fewer "
             "than 2 seeds a side is untestable)." + _long_line(takeoff) + "\n")
 
 
