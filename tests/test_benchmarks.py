@@ -129,7 +129,8 @@ def test_every_kept_table_in_the_docs_is_its_files_text():
     # a kept file's own links (its figures, clips) still lead there from the page that quotes it
     body = "![a](x.png) [b](https://e.org) [c](#top) [d](f/t.csv)"
     assert rebased(body, ROOT / "benchmarks/results/s/stress.md", ROOT / "docs/page.md") == \
-        "![a](../benchmarks/results/s/x.png) [b](https://e.org) [c](#top) [d](../benchmarks/results/s/f/t.csv)"
+        ("![a](../benchmarks/results/s/x.png) [b](https://e.org) [c](#top) "
+         "[d](../benchmarks/results/s/f/t.csv)")
     page = "<!-- kept: benchmarks/results/driver_team.md -->\ntyped by hand\n<!-- /kept -->\n"
     assert "typed by hand" not in refreshed(page) and BLOCK.search(page)
     assert pages()
