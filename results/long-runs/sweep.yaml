@@ -1,0 +1,18 @@
+name: long-runs
+algos:
+- mappo
+- qmix
+rewards:
+- gr
+- cr
+- dr
+penetrations:
+- 0.5
+seeds:
+- 0
+episodes: 20000
+sets: []
+eval_trials: 3
+eval_episodes: 100
+n_envs: 1
+profile: paper
