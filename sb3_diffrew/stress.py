@@ -32,6 +32,7 @@ import argparse
 import json
 import multiprocessing
 import sys
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -180,13 +181,37 @@ def _cell(mean: float, lo: float, hi: float, digits: int) -> str:
     return f"{mean:.{digits}f}" if lo != lo else f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def worst_cells(summary, count: int) -> list[tuple[str, float, str]]:
+def _as_numbers(fields: dict[str, Any]) -> str:
+    """A scenario's fields as one string, 250 and 250.0 alike (an axis sets floats)."""
+    same = {k: float(v) if isinstance(v, int) and not isinstance(v, bool) else v for k, v in fields.items()}
+    return json.dumps(same, sort_keys=True, default=str)
+
+
+def worst_cells(summary, count: int, runs: Sequence[Path] = ()) -> list[tuple[str, float, str]]:
     """The ``count`` (axis, value, driver) cells of learned drivers with the lowest success, then
-    the most collisions per CAV; only cells where something failed."""
+    the most collisions per CAV; only cells where something failed. Two axes' cells that are the
+    same scenario (each axis at the run's own value) count once, given the ``runs``."""
+    from .run import load_config
+
+    if count <= 0:
+        return []
+    scenarios = {driver_of(run): load_config(run).scenario for run in runs}
     ours = summary[~summary["driver"].isin(REFERENCES)]
     ours = ours[(ours["success_rate"] < 100.0) | (ours["collisions_per_cav"] > 0.0)]
     ranked = ours.sort_values(["success_rate", "collisions_per_cav"], ascending=[True, False], kind="stable")
-    return [(r.axis, float(r.value), r.driver) for r in ranked.head(max(0, count)).itertuples()]
+    picked: list[tuple[str, float, str]] = []
+    seen: set[tuple[str, str]] = set()
+    for r in ranked.itertuples():
+        scenario = scenarios.get(r.driver)
+        same = r.axis if scenario is None else _as_numbers(
+            scenario.replace(**env_overrides(r.axis, float(r.value))).to_dict())
+        if (r.driver, same) in seen:
+            continue
+        seen.add((r.driver, same))
+        picked.append((r.axis, float(r.value), r.driver))
+        if len(picked) >= count:
+            break
+    return picked
 
 
 def failure_jobs(cells: list[tuple[str, float, str]], runs: list[Path], trials: int, episodes: int,
@@ -338,8 +363,8 @@ def heat_maps(summary, out: Path, objectives: tuple[str, ...] = ()) -> list[Path
 
 def failures_of(summary, runs: list[Path], args: argparse.Namespace, out: Path) -> list[dict[str, Any]]:
     """The worst cells' failures: found now (in parallel), or, with ``--summary-only``, what is kept."""
-    jobs = failure_jobs(worst_cells(summary, args.failures), runs, args.trials, args.episodes, args.seed,
-                        args.clips, out)
+    cells = worst_cells(summary, args.failures, runs)
+    jobs = failure_jobs(cells, runs, args.trials, args.episodes, args.seed, args.clips, out)
     if args.summary_only or not jobs:
         kept = (find_cell_failures(job, compute=False) for job in jobs)
         return [f for f in kept if f is not None]

@@ -102,6 +102,19 @@ def test_the_worst_stress_cell_links_to_failures_that_replay_under_its_condition
     stamp = table.stat().st_mtime_ns
     assert stress_main([*argv, "--summary-only"]) == 0 and table.stat().st_mtime_ns == stamp  # kept, reused
     assert "### Worst cells" in (out / "stress.md").read_text()
+    # two axes at the run's own values are one scenario: its failures are linked once
+    from sb3_diffrew.run import load_config
+    from sb3_diffrew.stress import driver_of, worst_cells
+
+    me, own = driver_of(run), load_config(run).scenario.penetration
+    same = pd.DataFrame([{"axis": "penetration", "value": own, "driver": me, "success_rate": 50.0,
+                          "collisions_per_cav": 0.1},
+                         {"axis": "flow_per_lane", "value": 250.0, "driver": me, "success_rate": 50.0,
+                          "collisions_per_cav": 0.1},
+                         {"axis": "flow_per_lane", "value": 500.0, "driver": me, "success_rate": 60.0,
+                          "collisions_per_cav": 0.1}])
+    assert worst_cells(same, 2, [run]) == [("penetration", own, me), ("flow_per_lane", 500.0, me)]
+    assert worst_cells(same, 0, [run]) == []
     with pytest.raises(SystemExit) as stop:
         replay_main([str(run), "--trial-seed", "3", "--episode", "0", "--step", "1",
                      "--condition", "gravity=2"])
