@@ -9,10 +9,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from sb3_diffrew.cli import sweep
+from sb3_diffrew.persistence import REPLAY_FILE
 from sb3_diffrew.report import build_report
 from sb3_diffrew.run import load_config, own_eval_dir
 from sb3_diffrew.sweep import DONE_FILE
@@ -400,6 +402,38 @@ def test_kept_sweep_skips_finished_cells_and_resumes_a_carried_one_as_the_source
     (src / "runs" / "ippo_dr_p0.5_s0" / DONE_FILE).write_text("{}")  # it finished: the carry goes
     keep_sweep(src, dest)
     assert not (left / "checkpoints").exists()
+
+
+def test_a_qmix_sweep_cell_carries_its_replay_buffer_compressed_and_resumes_as_the_source(tmp_path):
+    """A sweep's QMIX cell saves its buffer; ``sweep.keep`` carries it deflated, and resuming the
+    carried folder trains, on the buffer's episodes, what resuming the source trains."""
+    from safetensors.numpy import load_file
+
+    from sb3_diffrew.cli import train
+    from sb3_diffrew.sweep.cells import Cell, SweepSpec, train_command
+    from sb3_diffrew.sweep.keep import keep_cell
+
+    run = tmp_path / "work" / "runs" / "qmix_dr_p0.5_s0"
+    spec = SweepSpec(name="t", algos=["qmix"], rewards=["dr"], penetrations=[0.5], seeds=[0], episodes=3)
+    cmd = train_command(spec, Cell("qmix", "dr", 0.5, 0), run)
+    assert "--save-replay" in cmd
+    args = cmd[cmd.index("--no-progress"):] + ["--checkpoint-every", "3", "--eval-every", "0",
+                                               "--set", "env.warmup_steps=50", "--set", "batch_size=2",
+                                               "--set", "learning_starts_episodes=2"]
+    assert train.main(args) == 0
+    source = run / REPLAY_FILE
+    what, carried = keep_cell(run, tmp_path / "kept" / run.name)
+    left = tmp_path / "kept" / run.name
+    assert what == "carried at ep_0000003" and left / REPLAY_FILE in carried
+    assert (left / REPLAY_FILE).stat().st_size < source.stat().st_size / 4  # padding deflates
+    with np.load(source) as a, np.load(left / REPLAY_FILE) as b:
+        assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
+    for r in (run, left):
+        assert train.main(["--resume", str(r), "--episodes", "5", "--no-progress", "--save-replay"]) == 0
+    ours, theirs = (load_file(str(r / "final.safetensors")) for r in (left, run))
+    assert all((ours[k] == theirs[k]).all() for k in ours)
+    what, _ = keep_cell(run, tmp_path / "small" / run.name, carry_limit_mb=0.001)
+    assert what.startswith("left to restart") and "compressed" in what
 
 
 def test_a_qmix_cell_without_its_replay_buffer_is_left_to_restart_not_carried(tmp_path):

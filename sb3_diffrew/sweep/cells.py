@@ -180,6 +180,9 @@ def train_command(spec: SweepSpec, cell: Cell, run: Path, cpus_per_run: float = 
     base = [sys.executable, "-m", "sb3_diffrew.cli.train", "--no-progress"]
     if entry(cell.algo).update_threads is not None:  # never more threads than the run reserved CPUs
         base += ["--update-threads", str(update_threads(cpus_per_run))]
+    algo = entry(cell.algo)
+    if algo.replay_bytes is not None and not algo.replay_in_checkpoints:
+        base.append("--save-replay")  # sweep.keep carries an interrupted cell only with its buffer
     if (run / "config.yaml").exists():
         return [*base, "--resume", str(run), "--episodes", str(spec.episodes)]
     sets = [arg for item in spec.sets for arg in ("--set", item)]

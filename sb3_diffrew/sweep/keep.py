@@ -2,7 +2,7 @@
 interrupted cell's newest checkpoint, so a later ``sweep.py`` (on this machine or another)
 skips the one and resumes the other instead of starting it again.
 
-    python -m sb3_diffrew.sweep.keep SRC_SWEEP DEST_SWEEP [--carry-limit-mb 5]
+    python -m sb3_diffrew.sweep.keep SRC_SWEEP DEST_SWEEP [--carry-limit-mb 16]
 
 ``SRC_SWEEP`` is a sweep folder being worked on (``sweeps/<name>``), ``DEST_SWEEP`` the same
 sweep's folder in the repository (e.g. ``results/paper-grid``). For each cell of ``SRC``:
@@ -14,9 +14,9 @@ sweep's folder in the repository (e.g. ``results/paper-grid``). For each cell of
   ``.json``) are carried, replacing an older carried one. ``train.py --resume`` trims
   ``progress.csv`` and the evaluations back to that checkpoint and sets aside a newer ``best``,
   so the carried folder resumes as the source would have. A cell whose algorithm learns from a
-  replay buffer (MADQN; QMIX and VDN, whose buffer is saved only with ``--save-replay``) is
-  carried only with the buffer, within ``--carry-limit-mb`` (a resume without it would be
-  another run); otherwise it restarts.
+  replay buffer (MADQN; QMIX and VDN, whose sweep cells save it with ``--save-replay``) is
+  carried only with the buffer, compressed, within ``--carry-limit-mb`` (a resume without it
+  would be another run); otherwise it restarts.
 
 The carried checkpoints are under ``checkpoints/``, which the repository's ``.gitignore``
 leaves out for runs in progress: the command prints them for ``git add -f``.
@@ -30,11 +30,14 @@ import sys
 from pathlib import Path
 
 from ..algos import entry
-from ..persistence import REPLAY_FILE
+from ..common.safe_files import write_inside
+from ..persistence import REPLAY_FILE, compressed_replay
 from ..run import CHECKPOINT_DIR, CONFIG_FILE, checkpoints, load_config
 from .cells import DONE_FILE
 
 # what only a training in progress needs, never kept
+# QMIX's 550 episodes at 50 % compress to about 11 MB
+CARRY_LIMIT_MB = 16.0
 SKIPPED = {CHECKPOINT_DIR, "tb", "forks", "videos", REPLAY_FILE, ".lock"}
 
 
@@ -50,7 +53,7 @@ def _copy_compact(src: Path, dest: Path) -> None:
             shutil.copy2(item, target)
 
 
-def keep_cell(src: Path, dest: Path, carry_limit_mb: float = 5.0) -> tuple[str, list[Path]]:
+def keep_cell(src: Path, dest: Path, carry_limit_mb: float = CARRY_LIMIT_MB) -> tuple[str, list[Path]]:
     """Keep one cell folder ``src`` as ``dest``: (what was done, the checkpoint files carried)."""
     if (src / DONE_FILE).exists():
         _copy_compact(src, dest)
@@ -63,22 +66,24 @@ def keep_cell(src: Path, dest: Path, carry_limit_mb: float = 5.0) -> tuple[str, 
     replay = src / REPLAY_FILE
     if entry(load_config(src).algo).replay_bytes is not None and not replay.exists():
         return "left to restart: its replay buffer is not saved with its checkpoints", []
-    if replay.exists() and replay.stat().st_size > carry_limit_mb * 2**20:
-        return (f"left to restart: its replay buffer ({replay.stat().st_size / 2**20:.0f} MB) is over "
+    packed = compressed_replay(replay) if replay.exists() else None
+    if packed is not None and len(packed) > carry_limit_mb * 2**20:
+        return (f"left to restart: its replay buffer ({len(packed) / 2**20:.0f} MB compressed) is over "
                 f"--carry-limit-mb {carry_limit_mb:g}"), []
     _copy_compact(src, dest)
     carried = dest / CHECKPOINT_DIR
     shutil.rmtree(carried, ignore_errors=True)
     carried.mkdir()
-    sources = [newest, newest.with_suffix(".json")] + ([replay] if replay.exists() else [])
-    targets = []
-    for path in sources:  # the replay buffer belongs to the newest checkpoint
-        targets.append((carried if path.parent.name == CHECKPOINT_DIR else dest) / path.name)
-        shutil.copy2(path, targets[-1])
+    targets = [carried / newest.name, carried / newest.with_suffix(".json").name]
+    for path in (newest, newest.with_suffix(".json")):
+        shutil.copy2(path, carried / path.name)
+    if packed is not None:  # the buffer belongs to the newest checkpoint
+        write_inside(dest, REPLAY_FILE, packed)
+        targets.append(dest / REPLAY_FILE)
     return f"carried at {newest.stem}", targets
 
 
-def keep_sweep(src: Path, dest: Path, carry_limit_mb: float = 5.0) -> list[Path]:
+def keep_sweep(src: Path, dest: Path, carry_limit_mb: float = CARRY_LIMIT_MB) -> list[Path]:
     """Every cell of sweep ``src`` into sweep ``dest``; the sweep's ``sweep.yaml`` too. Returns the
     carried checkpoint files."""
     runs = src / "runs"
@@ -101,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sb3_diffrew.sweep.keep", description=__doc__.splitlines()[0])
     p.add_argument("src", type=Path, help="the sweep folder being worked on")
     p.add_argument("dest", type=Path, help="the same sweep's folder in the repository")
-    p.add_argument("--carry-limit-mb", type=float, default=5.0,
-                   help="the largest replay buffer carried with an interrupted cell (MB)")
+    p.add_argument("--carry-limit-mb", type=float, default=CARRY_LIMIT_MB,
+                   help="the largest replay buffer carried with an interrupted cell (MB, compressed)")
     args = p.parse_args(argv)
     try:
         carried = keep_sweep(args.src, args.dest, args.carry_limit_mb)
