@@ -284,6 +284,18 @@ def test_long_runs_give_figure_3_and_the_later_stages_claim_and_must_be_of_one_s
     assert exit_info.value.code == 2 and "one setting" in capsys.readouterr().err
 
 
+def test_a_sweep_runs_every_cell_at_one_seed_before_any_replicate():
+    """The paper's grid stopped early still covers all 36 cells at seed 0."""
+    from sb3_diffrew.sweep.cells import SweepSpec
+
+    spec = SweepSpec(name="t", algos=["mappo", "qmix"], rewards=["dr", "gr"], penetrations=[0.25, 1.0],
+                     seeds=[0, 1, 2])
+    cells = spec.cells()
+    assert [c.seed for c in cells] == [0] * 8 + [1] * 8 + [2] * 8
+    assert [c.name for c in cells[:3]] == ["mappo_dr_p0.25_s0", "mappo_dr_p1_s0", "mappo_gr_p0.25_s0"]
+    assert len({c.name for c in cells}) == 24
+
+
 def test_qmix_runs_never_update_on_more_threads_than_their_reserved_cpus(tmp_path):
     """QMIX's updates may use the CPUs a run reserved (its env copies wait them out), never more."""
     from sb3_diffrew.sweep.cells import Cell, SweepSpec, train_command

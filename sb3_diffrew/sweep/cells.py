@@ -57,8 +57,10 @@ class SweepSpec:
     SHARED = ("episodes", "sets", "eval_trials", "eval_episodes", "n_envs", "profile")
 
     def cells(self) -> list[Cell]:
-        return [Cell(a, r, float(p), int(s)) for a in self.algos for r in self.rewards
-                for p in self.penetrations for s in self.seeds]
+        """Seed by seed: a sweep that stops early has covered the grid at one seed before it adds
+        replicates."""
+        return [Cell(a, r, float(p), int(s)) for s in self.seeds for a in self.algos
+                for r in self.rewards for p in self.penetrations]
 
     def shared(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.SHARED}
