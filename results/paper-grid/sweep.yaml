@@ -14,6 +14,8 @@ penetrations:
 - 1.0
 seeds:
 - 0
+- 1
+- 2
 episodes: 3000
 sets: []
 eval_trials: 3
