@@ -90,7 +90,11 @@ def test_report_marks_cells_without_an_evaluation_as_missing(tiny_sweep, tmp_pat
     build_report([partial], tmp_path / "report", window=1)
     missing = pd.read_csv(tmp_path / "report" / "missing.csv")
     assert missing[["algo", "reward"]].values.tolist() == [["ippo", "gr"]]
-    assert "| 50% | GR | 0/1 | missing" in (tmp_path / "report" / "report.md").read_text()
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "| 50% | GR | 0/1 | missing" in text
+    coverage = text.split("## What the grid does not cover yet")[1]  # seeds evaluated / declared
+    assert "1 of the 4 declared runs have no evaluation" in coverage and "| IPPO | GR | 0/1 |" in coverage
+    assert "| IPPO | DR | 1/1 |" in coverage
 
 
 def test_report_leaves_out_a_run_still_training_and_says_so(tiny_sweep, tmp_path):

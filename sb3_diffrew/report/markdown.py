@@ -173,5 +173,22 @@ def render(data: Collected, cells: pd.DataFrame, comparisons: pd.DataFrame, clai
         out += [f"![{column}]({name})" for column, name in figures.items()] + [""]
     out += long_part or []
     if len(missing):
-        out += ["## Missing cells", "", missing.to_markdown(index=False), ""]
+        out += ["## What the grid does not cover yet", "",
+                f"Seeds evaluated of those declared, per cell: {len(missing)} of the {len(data.grid)} "
+                "declared runs have no evaluation yet (each listed in `missing.csv`).", "",
+                coverage_table(data.grid, missing), ""]
     return "\n".join(out)
+
+
+def coverage_table(grid: pd.DataFrame, missing: pd.DataFrame) -> str:
+    """Rows algorithm x reward, a column per penetration: evaluated seeds / declared seeds."""
+    keys = ["algo", "reward", "penetration"]
+    declared = grid.groupby(keys).size()
+    lacking = missing.groupby(keys).size().reindex(declared.index, fill_value=0)
+    table = ((declared - lacking).astype(str) + "/" + declared.astype(str)).unstack("penetration").fillna("")
+    paper_order = {"gr": 0, "cr": 1, "dr": 2}  # the paper's row order; a user's reward after them
+    rows = sorted(table.index, key=lambda k: (table_order(k[0]), k[0], paper_order.get(k[1], 3), k[1]))
+    header = ["algorithm", "reward", *(f"{p:.0%}" for p in table.columns)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join([a.upper(), r.upper(), *table.loc[(a, r)].tolist()]) + " |" for a, r in rows]
+    return "\n".join(lines)
