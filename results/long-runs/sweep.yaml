@@ -3,9 +3,9 @@ algos:
 - mappo
 - qmix
 rewards:
-- gr
 - cr
 - dr
+- gr
 penetrations:
 - 0.5
 seeds:
