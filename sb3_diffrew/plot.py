@@ -63,7 +63,8 @@ def plot_runs(paths: list[Path], out: Path, smooth: int = 20) -> Path:
         for reward, curves in sorted(groups[key].items()):
             ax = ax_dr if reward == "dr" else ax_other
             x, mean, low, high = _band(curves, smooth)
-            ax.plot(x, mean, color=COLOURS.get(reward), label=f"{reward.upper()} ({len(curves)} seeds)")
+            seeds = f"{len(curves)} seed" + ("" if len(curves) == 1 else "s")
+            ax.plot(x, mean, color=COLOURS.get(reward), label=f"{reward.upper()} ({seeds})")
             ax.fill_between(x, low, high, color=COLOURS.get(reward), alpha=0.2)
         ax_dr.set_xscale("log")
         ax_dr.set_xlabel("episode")

@@ -47,7 +47,8 @@ def _draw(ax, data: Collected, algo: str, pen: float, reward: str, column: str, 
     x, mean, lo, hi = band(curves)
     low, high = BOUNDS.get(column, (-np.inf, np.inf))  # a band never leaves the metric's range
     lo, hi = np.clip(lo, low, high), np.clip(hi, low, high)
-    ax.plot(x, mean, color=COLOURS.get(reward), label=f"{reward.upper()} ({len(curves)} seeds)")
+    seeds = f"{len(curves)} seed" + ("" if len(curves) == 1 else "s")
+    ax.plot(x, mean, color=COLOURS.get(reward), label=f"{reward.upper()} ({seeds})")
     ax.fill_between(x, lo, hi, color=COLOURS.get(reward), alpha=0.2, linewidth=0)
     return True
 
