@@ -280,6 +280,13 @@ def test_long_runs_give_figure_3_and_the_later_stages_claim_and_must_be_of_one_s
     assert table.loc[("madqn", "gr"), "status"] == "training"
     assert table.loc[("ippo", "gr"), "status"] == "finished"
     assert "still training (drawn and listed" in (tmp_path / "report" / "report.md").read_text()
+    line = (tmp_path / "report" / "headline.md").read_text().split("Long runs (Figure 3): ")[1]
+    assert line.startswith("3 finished") and "training: madqn GR at episode" in line
+    took = table[table["status"] == "finished"]  # each finished run's take-off, or that it had none
+    for (algo, reward), row in took.iterrows():
+        said = f"first at episode {int(row['episodes_to_threshold'])} of 2" \
+            if pd.notna(row["episodes_to_threshold"]) else "not within 2 episodes"
+        assert f"{algo} {reward.upper()} {said}" in line
     cfg = yaml.safe_load((long / "ippo_dr_p0.5_s0" / "config.yaml").read_text())
     cfg["profile"] = "authors"
     (long / "ippo_dr_p0.5_s0" / "config.yaml").write_text(yaml.safe_dump(cfg))

@@ -101,6 +101,6 @@ def _build(data: Collected, paths: list[Path], out: Path, window: int,
     path = out / "report.md"
     path.write_text(render(data, cells, comparisons, claims, missing, figures, paths, window, long_part))
     link = "report.md" if page is None else Path(os.path.relpath(page, out)).as_posix()
-    (out / "headline.md").write_text(headline(data, claims, missing, takeoff, link))
+    (out / "headline.md").write_text(headline(data, claims, missing, takeoff, link, threshold))
     return path
 

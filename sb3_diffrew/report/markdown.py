@@ -78,7 +78,7 @@ def table_title(algo: str) -> str:
 
 
 def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame,
-             takeoff: pd.DataFrame | None = None, page: str = "report.md") -> str:
+             takeoff: pd.DataFrame | None = None, page: str = "report.md", threshold: float = 60.0) -> str:
     """One paragraph for a front page (the README's block ``<!-- kept: docs/results/headline.md -->``):
     how far the grid (and the long runs, ``takeoff``) have run and the claims' verdicts over its
     cells, never a point estimate. ``page``: the full report, relative to the headline's folder."""
@@ -91,16 +91,23 @@ def headline(data: Collected, claims: pd.DataFrame, missing: pd.DataFrame,
             f"evaluated (seeds {', '.join(map(str, seeds)) or 'none'}; setting `{data.setting}`). The "
             f"paper's claims, judged per cell on intervals over seeds: {verdicts} "
             f"([the full report]({page}): every claim, table and figure; a claim with fewer "
-            "than 2 seeds a side is untestable)." + _long_line(takeoff) + "\n")
+            "than 2 seeds a side is untestable)." + _long_line(takeoff, threshold) + "\n")
 
 
-def _long_line(takeoff: pd.DataFrame | None) -> str:
+def _long_line(takeoff: pd.DataFrame | None, threshold: float) -> str:
+    """How far the long runs are, and when each finished one took off (one seed: a description)."""
     if takeoff is None:
         return ""
     done = takeoff[takeoff["status"] == "finished"]
     running = takeoff[takeoff["status"] == "training"]
     far = ", ".join(f"{r.algo} {r.reward.upper()} at episode {int(r.episodes)}" for r in running.itertuples())
-    return (f" Long runs (Figure 3): {len(done)} finished" + (f"; training: {far}" if far else "") + ".")
+    took = "; ".join(f"{r.algo} {r.reward.upper()} " + (
+        f"first at episode {int(r.episodes_to_threshold)} of {int(r.episodes)}"
+        if pd.notna(r.episodes_to_threshold) else f"not within {int(r.episodes)} episodes")
+        for r in done.itertuples())
+    return (f" Long runs (Figure 3): {len(done)} finished"
+            + (f" (smoothed training success at {threshold:g} %, one seed each: {took})" if took else "")
+            + (f"; training: {far}" if far else "") + ".")
 
 
 def long_section(long: Collected, takeoff: pd.DataFrame, figures: dict[str, str], window: int,
