@@ -1,0 +1,130 @@
+config_version: 1
+algo: madqn
+reward: dr
+profile: paper
+env_id: highway-v0
+seed: 0
+episodes: 3000
+n_envs: 1
+n_seats: 20
+device: cpu
+checkpoint_every: 50
+eval_every: 200
+eval_episodes: 20
+horizon: team
+best_collision_bound: 0.01
+seat_order: stable
+decision_interval: 1
+video_every: 0
+vec_env: seats
+env:
+  n_lanes: 4
+  road_length: 250.0
+  speed_limit: 25.0
+  flow_per_lane: 250.0
+  inflow: poisson
+  objective_probs:
+  - 0.3333333333333333
+  - 0.3333333333333333
+  - 0.3333333333333333
+  depart_speed: 5.0
+  road_speed: null
+  penetration: 1.0
+  step_length: 0.1
+  episode_steps: 180
+  warmup_steps: 200
+  n_slots: 25
+  max_neighbours: 8
+  obs_range: 100.0
+  d_max: 1000.0
+  acc_step: 2.0
+  lane_change_min_gap: 1.0
+  mask_unsafe_lane_changes: true
+  lane_change_entry_guard: 0.0
+  lane_change_yield: false
+  cav_control: policy
+  sumo_task: same
+  sumo_safety: false
+  cav_speed_mode: null
+  cav_lc_mode: null
+  hdv_lc_mode: null
+  car_following: krauss
+  exits: by_lane
+  collision_action: remove
+  stall_time: 30.0
+  jam_removal_cavs: 0
+  jam_removal_speed: 1.0
+  warmup_min_cavs: 0
+  restart_every: 0
+  obs_noise_position: 0.0
+  obs_noise_speed: 0.0
+  hdv_sigma: null
+  hdv_tau: null
+  hdv_lc_assertive: null
+  full_penetration_half_agents: false
+  cav_length: 5.0
+  backend: auto
+  render_mode: null
+  sumo_seed: null
+reward_config:
+  gr_w_speed: 10.0
+  gr_w_intention: 30.0
+  gr_w_collision: -50.0
+  gr_w_lane_change: -8.0
+  gr_lane_change_window: 20
+  cr_mode: oracle
+  cr_window: 10
+  cr_beta: 0.001
+  cr_offset: 0.0
+  cr_initial: 0.0
+  dr_omega:
+  - 10.0
+  - 1000.0
+  - 1.0
+  - -5.0
+  dr_sigma: 60.0
+  dr_zeta: 1.0
+  dr_road_length: null
+  dr_arrival: 30.0
+  dr_arrival_mode: once
+  dr_arrival_lane: post
+  dr_arrival_zone: 30.0
+  dr_arrival_min_speed: 5.0
+  dr_keep_speed: 18.0
+  dr_keep_speed_on: post
+  dr_flow: mean
+  dr_flow_norm: null
+  dr_norm: mean
+  dr_safety: collision
+  dr_headway: 10.0
+  lane_change_cost: 0.0
+  lane_change_cost_on: all
+  dr_team: true
+  extra: {}
+hyperparams:
+  learning_rate: 0.0003
+  gamma: 0.98
+  buffer_size: 100000
+  batch_size: 32
+  target_update_episodes: 10.0
+  learning_starts_episodes: 2.0
+  train_freq_env_steps: 8
+  gradient_steps: 1
+  epsilon_schedule: episodic
+  epsilon_decay: 0.998
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  exploration_fraction: 0.5
+  max_grad_norm: 10.0
+  net_arch:
+  - 64
+  - 64
+  normalize_reward: false
+schedule:
+  env_steps_per_update: 8
+  gradient_steps_per_update: 1
+  batch_transitions: 32
+  target_update_episodes: 10.0
+  learning_starts_episodes: 2.0
+  exploration: max(0.05, 1 * 0.998^episodes)
+  train_freq_vector_steps: 8
