@@ -35,9 +35,9 @@ from ..persistence import REPLAY_FILE, compressed_replay
 from ..run import CHECKPOINT_DIR, CONFIG_FILE, checkpoints, load_config
 from .cells import DONE_FILE
 
-# what only a training in progress needs, never kept
 # QMIX's 550 episodes at 50 % compress to about 11 MB
 CARRY_LIMIT_MB = 16.0
+# what only a training in progress needs, never kept
 SKIPPED = {CHECKPOINT_DIR, "tb", "forks", "videos", REPLAY_FILE, ".lock"}
 
 
